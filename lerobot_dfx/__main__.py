@@ -1,0 +1,5 @@
+import sys
+
+from lerobot_dfx.cli import main
+
+sys.exit(main())

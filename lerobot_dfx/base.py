@@ -1,0 +1,325 @@
+"""The frozen base: a pretrained LeRobot diffusion (or flow) policy driven by an explicit initial noise.
+
+DSRL steers a frozen generative policy through the noise it starts from, so sampling must be a deterministic
+function of (observation, noise). LeRobot's diffusion policy is deterministic only with DDIM (eta = 0); a
+checkpoint stored with DDPM is switched to DDIM on load, with the same training schedule. The flow policy
+integrates with Euler steps, deterministic by construction.
+
+`FrozenBase` is used with an explicit observation history (`ObservationHistory`), never with LeRobot's
+`select_action` queues, so it works for any leading batch size (a fleet of N agents times M candidates).
+
+Shapes: observation history tensors are [B, n_obs_steps, D]; noises are [B, horizon, A] or [B, M, horizon, A];
+chunks are [B, n_action_steps, A] (or [B, M, n_action_steps, A]), in the policy's normalized action space.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_dfx.errors import CheckpointError, FeatureMismatchError
+
+OBS_STATE = "observation.state"
+OBS_ENV_STATE = "observation.environment_state"
+ACTION = "action"
+SUPPORTED_TYPES = ("diffusion", "dfx_flow")
+_HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
+
+
+def _policy_class(policy_type: str):
+    if policy_type == "diffusion":
+        from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+        return DiffusionPolicy
+    if policy_type == "dfx_flow":
+        from lerobot_dfx.policies.flow import FlowMatchingPolicy
+
+        return FlowMatchingPolicy
+    raise CheckpointError(
+        f"unsupported policy type {policy_type!r}: lerobot-dfx finetunes bases of type {', '.join(SUPPORTED_TYPES)}"
+    )
+
+
+def resolve_pretrained(path_or_repo_id: str | os.PathLike, revision: str | None = None) -> Path:
+    """A local directory holding config.json, model.safetensors and the processors, for a path or a hub id.
+
+    A hub id is resolved through huggingface_hub (its cache serves it offline with HF_HUB_OFFLINE=1). Errors
+    say what is missing and how to point at a local directory or the offline cache instead.
+    """
+    path = Path(path_or_repo_id).expanduser()
+    if path.is_dir():
+        return path
+    if not _HUB_ID.fullmatch(str(path_or_repo_id)) or str(path_or_repo_id).startswith("."):
+        raise CheckpointError(
+            f"checkpoint directory {str(path_or_repo_id)!r} does not exist; expected a folder written by "
+            "`lerobot-dfx pretrain` (config.json, model.safetensors, policy_preprocessor.json, ...) or a hub id "
+            "like 'user/name'"
+        )
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, RepositoryNotFoundError
+
+    try:
+        return Path(
+            snapshot_download(
+                repo_id=str(path_or_repo_id),
+                revision=revision,
+                allow_patterns=["*.json", "*.safetensors", "*.md"],
+            )
+        )
+    except (LocalEntryNotFoundError, OSError) as err:
+        raise CheckpointError(
+            f"cannot reach the Hugging Face Hub for {str(path_or_repo_id)!r} and it is not in the local cache "
+            f"({type(err).__name__}). Offline, either pass a local directory (e.g. --base.path=outputs/bases/...) "
+            "or download it once on a networked machine with `hf download "
+            f"{path_or_repo_id}`, copy the cache (~/.cache/huggingface/hub) here and set HF_HUB_OFFLINE=1."
+        ) from err
+    except (RepositoryNotFoundError, HfHubHTTPError) as err:
+        raise CheckpointError(f"hub repository {str(path_or_repo_id)!r} could not be fetched: {err}") from err
+
+
+def _load_config(directory: Path, device: str, overrides: Mapping[str, object]):
+    config_file = directory / "config.json"
+    weights = directory / "model.safetensors"
+    for f in (config_file, weights):
+        if not f.is_file():
+            raise CheckpointError(f"checkpoint {directory} has no {f.name}; it is not a LeRobot policy folder")
+    try:
+        raw = json.loads(config_file.read_text())
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"{config_file} is not valid JSON ({err}); the checkpoint is corrupted") from err
+    policy_type = raw.get("type")
+    cls = _policy_class(policy_type)
+    from lerobot.configs import PreTrainedConfig
+
+    try:
+        config = PreTrainedConfig.from_pretrained(directory)
+    except Exception as err:  # draccus decoding errors have many types
+        raise CheckpointError(f"{config_file} could not be decoded as a {policy_type} config: {err}") from err
+    config.device = device
+    for key, value in overrides.items():
+        setattr(config, key, value)
+    return cls, config
+
+
+class FrozenBase:
+    """A pretrained diffusion/flow policy with deterministic, noise-controlled, batched sampling.
+
+    Weights never receive gradients (requires_grad is off and sampling runs under no_grad).
+    """
+
+    def __init__(self, policy, preprocessor, postprocessor, num_inference_steps: int | None = None):
+        from lerobot.processor import NormalizerProcessorStep, UnnormalizerProcessorStep
+
+        self.policy = policy.eval()
+        for p in self.policy.parameters():
+            p.requires_grad_(False)
+        self.config = policy.config
+        self.preprocessor = preprocessor
+        self.postprocessor = postprocessor
+        self._normalizer = next(s for s in preprocessor.steps if isinstance(s, NormalizerProcessorStep))
+        self._unnormalizer = next(s for s in postprocessor.steps if isinstance(s, UnnormalizerProcessorStep))
+        self.model = policy.diffusion
+        if self.config.type == "diffusion":
+            self.model.noise_scheduler = self._ddim_scheduler(self.config)
+            self.config.noise_scheduler_type = "DDIM"
+        if num_inference_steps is not None:
+            if num_inference_steps < 1:
+                raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
+            self.model.num_inference_steps = num_inference_steps
+            self.config.num_inference_steps = num_inference_steps
+        self.observation_keys = [k for k in self.config.input_features]
+
+    @staticmethod
+    def _ddim_scheduler(config):
+        from diffusers.schedulers.scheduling_ddim import DDIMScheduler
+
+        # Same training schedule as the checkpoint; DDIM's step() uses eta=0 unless told otherwise.
+        return DDIMScheduler(
+            num_train_timesteps=config.num_train_timesteps,
+            beta_start=config.beta_start,
+            beta_end=config.beta_end,
+            beta_schedule=config.beta_schedule,
+            clip_sample=config.clip_sample,
+            clip_sample_range=config.clip_sample_range,
+            prediction_type=config.prediction_type,
+        )
+
+    # ---- construction ----------------------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(
+        cls,
+        path_or_repo_id: str | os.PathLike,
+        *,
+        num_inference_steps: int | None = None,
+        device: str = "cpu",
+        revision: str | None = None,
+    ) -> FrozenBase:
+        directory = resolve_pretrained(path_or_repo_id, revision)
+        # Image bases must not download backbone weights in the constructor: the checkpoint holds them.
+        policy_cls, config = _load_config(directory, device, {"pretrained_backbone_weights": None})
+        try:
+            policy = policy_cls.from_pretrained(directory, config=config, strict=True)
+        except Exception as err:
+            raise CheckpointError(
+                f"weights in {directory / 'model.safetensors'} could not be loaded into a {config.type} policy "
+                f"({type(err).__name__}: {err}); the file is corrupted or belongs to another architecture"
+            ) from err
+        from lerobot.policies.factory import make_pre_post_processors
+
+        try:
+            pre, post = make_pre_post_processors(config, pretrained_path=str(directory))
+        except Exception as err:
+            raise CheckpointError(
+                f"processors in {directory} (policy_preprocessor.json / policy_postprocessor.json and their "
+                f"stats) could not be loaded ({type(err).__name__}: {err})"
+            ) from err
+        return cls(policy, pre, post, num_inference_steps=num_inference_steps)
+
+    # ---- shapes ----------------------------------------------------------------------------------------------
+    @property
+    def n_obs_steps(self) -> int:
+        return self.config.n_obs_steps
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def n_action_steps(self) -> int:
+        return self.config.n_action_steps
+
+    @property
+    def action_dim(self) -> int:
+        return self.config.output_features[ACTION].shape[0]
+
+    @property
+    def noise_shape(self) -> tuple[int, int]:
+        return (self.horizon, self.action_dim)
+
+    @property
+    def num_inference_steps(self) -> int:
+        return self.model.num_inference_steps
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.policy.parameters()).device
+
+    def feature_shapes(self) -> dict[str, tuple[int, ...]]:
+        shapes = {k: tuple(f.shape) for k, f in self.config.input_features.items()}
+        shapes[ACTION] = tuple(self.config.output_features[ACTION].shape)
+        return shapes
+
+    def check_compatible(self, observation_shapes: Mapping[str, tuple[int, ...]], action_shape: tuple[int, ...]):
+        """Raise FeatureMismatchError naming both shapes when the env does not fit the checkpoint."""
+        expected = self.feature_shapes()
+        problems = []
+        for key in self.config.input_features:
+            if key not in observation_shapes:
+                problems.append(f"{key}: the checkpoint expects {expected[key]}, the env has no such observation")
+            elif tuple(observation_shapes[key]) != expected[key]:
+                problems.append(f"{key}: the checkpoint expects {expected[key]}, the env gives {observation_shapes[key]}")
+        if tuple(action_shape) != expected[ACTION]:
+            problems.append(f"action: the checkpoint expects {expected[ACTION]}, the env takes {tuple(action_shape)}")
+        if problems:
+            raise FeatureMismatchError("the base policy does not fit this env:\n  " + "\n  ".join(problems))
+
+    # ---- normalization -----------------------------------------------------------------------------------------
+    def normalize_observation(self, observation: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        from lerobot.processor import TransitionKey
+
+        obs = {k: torch.as_tensor(observation[k], dtype=torch.float32, device=self.device) for k in self.observation_keys}
+        return self._normalizer({TransitionKey.OBSERVATION: obs})[TransitionKey.OBSERVATION]
+
+    def to_env_action(self, chunk: Tensor) -> Tensor:
+        """Normalized action chunk (any leading dims) -> env actions."""
+        from lerobot.processor import TransitionKey
+
+        return self._unnormalizer({TransitionKey.ACTION: chunk})[TransitionKey.ACTION]
+
+    def from_env_action(self, action: Tensor) -> Tensor:
+        """Env actions (any leading dims) -> the policy's normalized action space."""
+        from lerobot.processor import TransitionKey
+
+        action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
+        return self._normalizer({TransitionKey.ACTION: action})[TransitionKey.ACTION]
+
+    # ---- sampling ----------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def condition(self, observation: Mapping[str, Tensor]) -> Tensor:
+        """Raw observation history {key: [B, n_obs_steps, D]} -> the U-Net's global conditioning [B, C]."""
+        obs = self.normalize_observation(observation)
+        state = obs[OBS_STATE]
+        if state.ndim != 3 or state.shape[1] != self.n_obs_steps:
+            raise ValueError(
+                f"observation history must be [B, n_obs_steps={self.n_obs_steps}, D], got {tuple(state.shape)}"
+            )
+        if self.config.image_features:
+            obs["observation.images"] = torch.stack([obs[k] for k in self.config.image_features], dim=-4)
+        return self.model._prepare_global_conditioning(obs)
+
+    @torch.no_grad()
+    def sample_conditioned(self, global_cond: Tensor, noise: Tensor) -> Tensor:
+        """Deterministic chunk(s) from conditioning [B, C] and noise [B, H, A] or [B, M, H, A]."""
+        if tuple(noise.shape[-2:]) != self.noise_shape:
+            raise ValueError(f"noise must end in {self.noise_shape} (horizon, action_dim), got {tuple(noise.shape)}")
+        lead = noise.shape[:-2]
+        if noise.ndim == 4:
+            global_cond = global_cond.unsqueeze(1).expand(-1, noise.shape[1], -1)
+        flat_cond = global_cond.reshape(-1, global_cond.shape[-1])
+        flat_noise = noise.reshape(-1, *self.noise_shape).to(self.device, torch.float32)
+        if flat_cond.shape[0] != flat_noise.shape[0]:
+            raise ValueError(f"noise leading dims {tuple(lead)} do not match {global_cond.shape[0]} observations")
+        trajectory = self.model.conditional_sample(flat_noise.shape[0], global_cond=flat_cond, noise=flat_noise)
+        start = self.n_obs_steps - 1
+        chunk = trajectory[:, start : start + self.n_action_steps]
+        return chunk.reshape(*lead, self.n_action_steps, self.action_dim)
+
+    def sample(self, observation: Mapping[str, Tensor], noise: Tensor) -> Tensor:
+        """Raw observation history [B, n_obs, D] per key and noise -> normalized chunk; same noise, same chunk."""
+        return self.sample_conditioned(self.condition(observation), noise)
+
+
+@dataclass
+class ObservationHistory:
+    """The last `n_obs_steps` observations of each of N envs, as [N, n_obs_steps, D] tensors.
+
+    At an episode start the history is filled with copies of the first observation (as LeRobot does), so an
+    agent never sees the previous episode. With gymnasium's same-step autoreset the observation returned at an
+    episode end is already the next episode's first one: pass `episode_start` = terminated | truncated.
+    """
+
+    n_obs_steps: int
+    keys: tuple[str, ...] = (OBS_STATE, OBS_ENV_STATE)
+
+    def __post_init__(self):
+        self._history: dict[str, Tensor] = {}
+
+    def reset(self, observation: Mapping[str, np.ndarray]) -> None:
+        self._history = {
+            k: torch.as_tensor(np.asarray(observation[k]), dtype=torch.float32)
+            .unsqueeze(1)
+            .repeat(1, self.n_obs_steps, *([1] * (np.asarray(observation[k]).ndim - 1)))
+            for k in self.keys
+        }
+
+    def push(self, observation: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> None:
+        if not self._history:
+            raise RuntimeError("ObservationHistory.push before reset")
+        for k in self.keys:
+            new = torch.as_tensor(np.asarray(observation[k]), dtype=torch.float32)
+            hist = torch.cat([self._history[k][:, 1:], new.unsqueeze(1)], dim=1)
+            if episode_start is not None and np.any(episode_start):
+                idx = torch.as_tensor(np.flatnonzero(episode_start))
+                hist[idx] = new[idx].unsqueeze(1).expand_as(hist[idx]).clone()
+            self._history[k] = hist
+
+    def get(self) -> dict[str, Tensor]:
+        return dict(self._history)

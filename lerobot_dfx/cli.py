@@ -1,0 +1,82 @@
+"""The `lerobot-dfx` command: subcommands in LeRobot's CLI style (draccus dataclass configs).
+
+    lerobot-dfx demos    [--field=value ...] [--config_path=configs/....yaml]
+    lerobot-dfx pretrain [...]
+    lerobot-dfx eval     [...]
+
+`lerobot-dfx <command> --help` lists every field with its meaning.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+
+import draccus
+
+from lerobot_dfx.errors import DfxError
+
+
+def _demos(argv):
+    from lerobot_dfx.demos import DemosConfig, record_demos
+
+    cfg = draccus.parse(DemosConfig, args=argv, prog="lerobot-dfx demos")
+    summary = record_demos(cfg)
+    print(json.dumps(summary, indent=2))
+
+
+def _pretrain(argv):
+    from lerobot_dfx.pretrain import PretrainConfig, pretrain
+
+    cfg = draccus.parse(PretrainConfig, args=argv, prog="lerobot-dfx pretrain")
+    summary = pretrain(cfg)
+    last = summary["loss_history"][-1]
+    print(f"saved {summary['output_dir']} ({summary['parameters']} parameters, final loss {last['loss']:.4f}, "
+          f"{last['seconds']:.0f} s)")
+
+
+def _eval(argv):
+    from lerobot_dfx.evaluate import EvalConfig, evaluate, format_report
+
+    cfg = draccus.parse(EvalConfig, args=argv, prog="lerobot-dfx eval")
+    report = evaluate(cfg)
+    print(format_report(report))
+    if cfg.output:
+        print(f"report written to {cfg.output}")
+
+
+COMMANDS = {
+    "demos": (_demos, "record scripted-expert episodes as a LeRobotDataset"),
+    "pretrain": (_pretrain, "behaviour-clone a diffusion (or flow) policy on a LeRobotDataset"),
+    "eval": (_eval, "success rate (95% interval) and return of a policy"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: lerobot-dfx <command> [--field=value ...] [--config_path=FILE]", "", "commands:"]
+    lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += ["", "`lerobot-dfx <command> --help` explains every field."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"lerobot-dfx: unknown command {command!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        COMMANDS[command][0](rest)
+    except DfxError as err:
+        print(f"lerobot-dfx {command}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""`lerobot-dfx eval`: success rate (95% Wilson interval) and return of a policy on a vector env."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from lerobot_dfx.errors import ConfigError
+
+
+@dataclass
+class PolicyRef:
+    # Policy folder (written by `lerobot-dfx pretrain`) or a Hub id; hub ids work offline from the HF cache.
+    path: str = "outputs/bases/two_route"
+    # Hub revision (branch, tag or commit) when path is a Hub id.
+    revision: str | None = None
+
+
+@dataclass
+class EvalConfig:
+    policy: PolicyRef = field(default_factory=PolicyRef)
+    # Task to evaluate on (see `lerobot_dfx.envs.TASKS`).
+    task: str = "two_route"
+    # Number of episodes; each of the n_envs envs runs a fixed share of them.
+    episodes: int = 200
+    # Parallel envs in the vector env.
+    n_envs: int = 8
+    # Override the checkpoint's number of DDIM / Euler inference steps.
+    num_inference_steps: int | None = None
+    # Seed of the env resets and of the sampling noise.
+    seed: int = 1000
+    # Where the JSON report is written (empty: do not write one).
+    output: str = "outputs/eval/eval.json"
+    device: str = "cpu"
+
+    def validate(self):
+        if self.episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+        if self.n_envs < 1:
+            raise ConfigError(f"n_envs must be >= 1, got {self.n_envs}")
+        from lerobot_dfx.envs import get_task
+
+        get_task(self.task)
+
+
+def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...]]:
+    obs_space = venv.single_observation_space
+    obs_shapes = {k: tuple(s.shape) for k, s in obs_space.spaces.items()}
+    return obs_shapes, tuple(venv.single_action_space.shape)
+
+
+def evaluate(cfg: EvalConfig) -> dict:
+    cfg.validate()
+    from lerobot_dfx.base import FrozenBase
+    from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.rollout import BasePolicy, run_episodes, summarize
+
+    base = FrozenBase.from_pretrained(
+        cfg.policy.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device, revision=cfg.policy.revision
+    )
+    venv = make_vector_env(cfg.task, cfg.n_envs)
+    try:
+        base.check_compatible(*env_feature_shapes(venv))
+        policy = BasePolicy(base, seed=cfg.seed)
+        results = run_episodes(policy, venv, cfg.episodes, seed=cfg.seed, obs_keys=tuple(base.observation_keys))
+    finally:
+        venv.close()
+    report = {"task": cfg.task, "policy": cfg.policy.path, "num_inference_steps": base.num_inference_steps,
+              **summarize(results), "config": asdict(cfg)}
+    if cfg.output:
+        Path(cfg.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(cfg.output).write_text(json.dumps(report, indent=2))
+    return report
+
+
+def format_report(report: dict) -> str:
+    lo, hi = report["success_ci95"]
+    return (
+        f"{report['task']}: success {report['success_rate']:.3f} (95% CI {lo:.3f}-{hi:.3f}) over "
+        f"{report['episodes']} episodes, return {report['return_mean']:.3f} ± {report['return_std']:.3f}, "
+        f"mean length {report['length_mean']:.1f}"
+    )

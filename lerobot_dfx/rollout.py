@@ -1,0 +1,104 @@
+"""Running chunked policies on a vector env: every agent plans a chunk when its previous one is used up or its
+episode ended (the rest of a chunk is dropped at an episode end), and agents that need a chunk at the same step
+are planned in one batched call.
+
+Evaluation gives each env a fixed quota of episodes decided up front, so short (often successful) episodes do
+not get over-counted by envs that finish early.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from lerobot_dfx.base import FrozenBase, ObservationHistory
+from lerobot_dfx.utils import wilson_interval
+
+
+class ChunkPolicy(Protocol):
+    """Maps an observation history {key: [B, n_obs, D]} to env-space action chunks [B, chunk, A]."""
+
+    n_obs_steps: int
+
+    def act(self, observation: dict[str, torch.Tensor]) -> np.ndarray: ...
+
+
+class BasePolicy:
+    """The frozen base fed N(0, I) noise: the pretrained policy as-is (what BC-SR samples from)."""
+
+    def __init__(self, base: FrozenBase, seed: int = 0):
+        self.base = base
+        self.n_obs_steps = base.n_obs_steps
+        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+
+    def act(self, observation):
+        batch = next(iter(observation.values())).shape[0]
+        noise = torch.randn((batch, *self.base.noise_shape), generator=self.generator)
+        return self.base.to_env_action(self.base.sample(observation, noise)).cpu().numpy()
+
+
+def final_info_value(info: dict, key: str, index: int, default=False):
+    """A value of an env's last step before same-step autoreset (gymnasium puts it in info['final_info'])."""
+    final = info.get("final_info", {})
+    if key in final and final.get(f"_{key}", np.ones(1, bool))[index]:
+        return final[key][index]
+    if key in info:
+        return info[key][index]
+    return default
+
+
+@dataclass
+class EpisodeResult:
+    env_index: int
+    success: bool
+    episode_return: float
+    length: int
+
+
+def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_keys: tuple[str, ...]) -> list[EpisodeResult]:
+    n = venv.num_envs
+    quota = np.array([num_episodes // n + (i < num_episodes % n) for i in range(n)])
+    finished = np.zeros(n, dtype=int)
+    obs, _ = venv.reset(seed=seed)
+    history = ObservationHistory(policy.n_obs_steps, keys=obs_keys)
+    history.reset(obs)
+    queues: list[list[np.ndarray]] = [[] for _ in range(n)]
+    returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
+    results: list[EpisodeResult] = []
+    while (finished < quota).any():
+        need = [i for i in range(n) if not queues[i]]
+        if need:
+            hist = history.get()
+            chunks = policy.act({k: v[need] for k, v in hist.items()})
+            for j, i in enumerate(need):
+                queues[i] = list(chunks[j])
+        actions = np.stack([queues[i].pop(0) for i in range(n)]).astype(np.float32)
+        obs, reward, terminated, truncated, info = venv.step(actions)
+        returns += reward
+        lengths += 1
+        ended = terminated | truncated
+        for i in np.flatnonzero(ended):
+            if finished[i] < quota[i]:
+                success = bool(final_info_value(info, "is_success", i, default=terminated[i]))
+                results.append(EpisodeResult(int(i), success, float(returns[i]), int(lengths[i])))
+                finished[i] += 1
+            returns[i], lengths[i], queues[i] = 0.0, 0, []
+        history.push(obs, episode_start=ended)
+    return results
+
+
+def summarize(results: list[EpisodeResult]) -> dict:
+    k = sum(r.success for r in results)
+    lo, hi = wilson_interval(k, len(results))
+    returns = np.array([r.episode_return for r in results])
+    return {
+        "episodes": len(results),
+        "success_rate": k / max(1, len(results)),
+        "success_ci95": [lo, hi],
+        "return_mean": float(returns.mean()) if len(results) else 0.0,
+        "return_std": float(returns.std()) if len(results) else 0.0,
+        "length_mean": float(np.mean([r.length for r in results])) if results else 0.0,
+    }

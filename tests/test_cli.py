@@ -1,0 +1,75 @@
+"""End-to-end runs of the CLI on the built-in task: demos -> pretrain -> eval, plus help and bad arguments."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lerobot_dfx.cli import main
+
+
+def test_demos_pretrain_eval_end_to_end(tmp_path, capsys):
+    demos, base, report = tmp_path / "demos", tmp_path / "base", tmp_path / "eval.json"
+    assert main(["demos", "--num_episodes=3", f"--output_dir={demos}", "--seed=1"]) == 0
+    info = json.loads((demos / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 3 and info["codebase_version"].startswith("v3")
+    assert not list(demos.rglob("*.mp4"))  # no videos for state tasks
+    assert main([
+        "pretrain", f"--dataset.root={demos}", "--dataset.repo_id=local/two_route", f"--output_dir={base}",
+        "--steps=5", "--batch_size=16", "--warmup_steps=1", "--model.down_dims=[16,32]",
+        "--model.diffusion_step_embed_dim=16",
+    ]) == 0
+    for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"):
+        assert (base / name).is_file()
+    assert main(["eval", f"--policy.path={base}", "--episodes=4", "--n_envs=2", f"--output={report}"]) == 0
+    out = json.loads(report.read_text())
+    assert out["episodes"] == 4 and 0.0 <= out["success_rate"] <= 1.0
+    lo, hi = out["success_ci95"]
+    assert lo <= out["success_rate"] <= hi
+    assert "success" in capsys.readouterr().out
+
+
+def test_eval_repeats_with_the_same_seed(tiny_base_dir, tmp_path):
+    from lerobot_dfx.evaluate import EvalConfig, PolicyRef, evaluate
+
+    runs = [evaluate(EvalConfig(policy=PolicyRef(str(tiny_base_dir)), episodes=6, n_envs=3, seed=s, output=""))
+            for s in (7, 7)]
+    assert runs[0]["success_rate"] == runs[1]["success_rate"] and runs[0]["length_mean"] == runs[1]["length_mean"]
+
+
+def test_config_path_file(tmp_path, tiny_base_dir):
+    cfg = tmp_path / "eval.yaml"
+    cfg.write_text(f"policy:\n  path: {tiny_base_dir}\nepisodes: 2\nn_envs: 2\noutput: {tmp_path / 'r.json'}\n")
+    assert main(["eval", f"--config_path={cfg}"]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["episodes"] == 2
+
+
+def test_help_explains_fields(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["pretrain", "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert "U-Net channel widths" in text and "--steps" in text
+    assert main([]) == 0 and "pretrain" in capsys.readouterr().out
+
+
+def test_bad_arguments_get_clear_errors(tmp_path, capsys):
+    assert main(["finetune-all"]) == 2
+    assert "unknown command" in capsys.readouterr().err
+    assert main(["pretrain", "--model.type=gan", f"--output_dir={tmp_path / 'o'}"]) == 2
+    assert "model.type must be 'diffusion' or 'flow'" in capsys.readouterr().err
+    assert main(["pretrain", "--model.horizon=6", f"--output_dir={tmp_path / 'o'}"]) == 2
+    assert "multiple of 2**len(down_dims)" in capsys.readouterr().err
+    assert main(["eval", f"--policy.path={tmp_path / 'missing'}", "--output="]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["eval", "--task=nope", "--output="]) == 2
+
+
+def test_existing_outputs_are_never_overwritten_silently(tmp_path, capsys):
+    out = tmp_path / "demos"
+    out.mkdir()
+    (out / "keep.txt").write_text("user data")
+    assert main(["demos", f"--output_dir={out}", "--num_episodes=1"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "user data"
