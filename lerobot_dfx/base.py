@@ -310,16 +310,23 @@ class ObservationHistory:
             for k in self.keys
         }
 
-    def push(self, observation: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> None:
+    def peek(self, observation: Mapping[str, np.ndarray]) -> dict[str, Tensor]:
+        """The history as it would be after appending `observation` (same episode), without changing it."""
         if not self._history:
-            raise RuntimeError("ObservationHistory.push before reset")
-        for k in self.keys:
-            new = torch.as_tensor(np.asarray(observation[k]), dtype=torch.float32)
-            hist = torch.cat([self._history[k][:, 1:], new.unsqueeze(1)], dim=1)
-            if episode_start is not None and np.any(episode_start):
-                idx = torch.as_tensor(np.flatnonzero(episode_start))
-                hist[idx] = new[idx].unsqueeze(1).expand_as(hist[idx]).clone()
-            self._history[k] = hist
+            raise RuntimeError("ObservationHistory used before reset")
+        return {
+            k: torch.cat([self._history[k][:, 1:], torch.as_tensor(np.asarray(observation[k]), dtype=torch.float32).unsqueeze(1)], dim=1)
+            for k in self.keys
+        }
+
+    def push(self, observation: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> None:
+        hist = self.peek(observation)
+        if episode_start is not None and np.any(episode_start):
+            idx = torch.as_tensor(np.flatnonzero(episode_start))
+            for k in self.keys:
+                new = hist[k][idx, -1:]
+                hist[k][idx] = new.expand_as(hist[k][idx]).clone()
+        self._history = hist
 
     def get(self) -> dict[str, Tensor]:
         return dict(self._history)

@@ -1,6 +1,7 @@
 """The `lerobot-dfx` command: subcommands in LeRobot's CLI style (draccus dataclass configs).
 
-    lerobot-dfx demos    [--field=value ...] [--config_path=configs/....yaml]
+    lerobot-dfx finetune [--field=value ...] [--config_path=configs/....yaml]
+    lerobot-dfx demos    [...]
     lerobot-dfx pretrain [...]
     lerobot-dfx eval     [...]
 
@@ -46,7 +47,18 @@ def _eval(argv):
         print(f"report written to {cfg.output}")
 
 
+def _finetune(argv):
+    from lerobot_dfx.finetune import FinetuneConfig, finetune
+
+    cfg = draccus.parse(FinetuneConfig, args=argv, prog="lerobot-dfx finetune")
+    summary = finetune(cfg)
+    print(f"{summary['preset']}: eval success {summary['initial_eval_success_rate']:.3f} -> "
+          f"{summary['final_eval_success_rate']:.3f} after {summary['env_steps']} env steps "
+          f"({summary['updates']} updates, {summary['wall_s']:.0f} s); saved {summary['output_dir']}")
+
+
 COMMANDS = {
+    "finetune": (_finetune, "DSRL-NA finetuning with DF-ExpEnse exploration (the main job)"),
     "demos": (_demos, "record scripted-expert episodes as a LeRobotDataset"),
     "pretrain": (_pretrain, "behaviour-clone a diffusion (or flow) policy on a LeRobotDataset"),
     "eval": (_eval, "success rate (95% interval) and return of a policy"),

@@ -11,7 +11,7 @@ from lerobot_dfx.errors import ConfigError
 
 @dataclass
 class PolicyRef:
-    # Policy folder (written by `lerobot-dfx pretrain`) or a Hub id; hub ids work offline from the HF cache.
+    # Policy folder (written by `lerobot-dfx pretrain` or `finetune`) or a Hub id (offline: from the HF cache).
     path: str = "outputs/bases/two_route"
     # Hub revision (branch, tag or commit) when path is a Hub id.
     revision: str | None = None
@@ -54,15 +54,20 @@ def evaluate(cfg: EvalConfig) -> dict:
     cfg.validate()
     from lerobot_dfx.base import FrozenBase
     from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.finetuned import is_finetuned_dir, load_finetuned
     from lerobot_dfx.rollout import BasePolicy, run_episodes, summarize
 
-    base = FrozenBase.from_pretrained(
-        cfg.policy.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device, revision=cfg.policy.revision
-    )
+    if is_finetuned_dir(cfg.policy.path):  # a `lerobot-dfx finetune` run: actor -> base, exploration off
+        policy = load_finetuned(cfg.policy.path, device=cfg.device, num_inference_steps=cfg.num_inference_steps)
+        base = policy.base
+    else:  # a plain pretrained base fed N(0, I) noise
+        base = FrozenBase.from_pretrained(
+            cfg.policy.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device, revision=cfg.policy.revision
+        )
+        policy = BasePolicy(base, seed=cfg.seed)
     venv = make_vector_env(cfg.task, cfg.n_envs)
     try:
         base.check_compatible(*env_feature_shapes(venv))
-        policy = BasePolicy(base, seed=cfg.seed)
         results = run_episodes(policy, venv, cfg.episodes, seed=cfg.seed, obs_keys=tuple(base.observation_keys))
     finally:
         venv.close()

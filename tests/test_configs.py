@@ -1,4 +1,4 @@
-"""Every committed config file parses into its command's dataclass and passes validation."""
+"""Every committed config file parses into its command's dataclass; the paper configs hold the paper's values."""
 
 from __future__ import annotations
 
@@ -8,16 +8,48 @@ import draccus
 import pytest
 
 from lerobot_dfx.demos import DemosConfig
+from lerobot_dfx.envs import TASKS
 from lerobot_dfx.evaluate import EvalConfig
+from lerobot_dfx.finetune import FinetuneConfig
 from lerobot_dfx.pretrain import PretrainConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-KINDS = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig}
+KINDS = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "finetune": FinetuneConfig}
+
+
+def config_class(path: Path):
+    if path.parent.name == "dsrl":
+        return FinetuneConfig
+    kind = next((k for k in KINDS if path.stem.startswith(k)), None)
+    assert kind is not None, f"{path.name} does not name a command (demos*, pretrain*, eval*, finetune*)"
+    return KINDS[kind]
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.yaml")), ids=lambda p: str(p.relative_to(CONFIGS)))
 def test_config_file_parses(path):
-    kind = next((k for k in KINDS if path.stem.startswith(k)), None)
-    assert kind is not None, f"{path.name} does not name a command (demos*, pretrain*, eval*)"
-    cfg = draccus.parse(KINDS[kind], config_path=str(path), args=[])
-    cfg.validate()
+    cfg = draccus.parse(config_class(path), config_path=str(path), args=[])
+    if getattr(cfg, "task", "two_route") in TASKS:
+        cfg.validate()
+
+
+# (hidden, gradient steps per update, gamma, action magnitude b, ensemble K, inference steps): the paper's tables.
+PAPER = {
+    "lift": (2048, 30, 0.99, 1.5, 10, 8), "can": (2048, 20, 0.99, 1.5, 10, 8), "square": (2048, 20, 0.999, 1.5, 10, 8),
+    "tool_hang": (2048, 20, 0.99, 1.0, 10, 10), "hopper": (2048, 20, 0.99, 1.5, 10, 5),
+    "walker2d": (2048, 20, 0.99, 2.5, 2, 5), "halfcheetah": (1024, 20, 0.99, 1.5, 10, 5),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_paper_configs_hold_the_papers_hyperparameters(name):
+    cfg = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "dsrl" / f"{name}.yaml"), args=[])
+    a = cfg.agent
+    assert (a.hidden, a.gradient_steps, a.gamma, a.action_magnitude, a.ensemble_size, cfg.num_inference_steps) == PAPER[name]
+    assert (a.lr, a.batch_size, a.layers, a.activation, a.target_entropy, a.tau, a.noise_critic_steps, cfg.n_envs) == (
+        3e-4, 256, 3, "tanh", 0.0, 0.005, 10, 4)
+    assert cfg.preset == "dfexpense" and cfg.resolved_exploration().m == 3 and cfg.resolved_exploration().p == 1
+
+
+def test_builtin_finetune_config_equals_the_defaults():
+    from_file = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "builtin" / "finetune.yaml"), args=[])
+    assert from_file == FinetuneConfig()

@@ -1,0 +1,29 @@
+# lerobot-dfx finetune --config_path=configs/builtin/finetune.yaml
+# The main job's defaults, written out: DSRL-NA + DF-ExpEnse on the built-in task, CPU-sized (2 cores).
+base:
+  path: outputs/bases/two_route
+task: two_route
+preset: dfexpense
+n_envs: 4
+total_env_steps: 24000
+learning_starts: 256
+eval_every: 4000
+eval_episodes: 100
+eval_n_envs: 10
+num_inference_steps: 4
+seed: 0
+agent:
+  hidden: 128
+  layers: 3
+  activation: tanh
+  ensemble_size: 10
+  lr: 0.001
+  batch_size: 128
+  gamma: 0.97
+  tau: 0.05
+  action_magnitude: 1.5
+  target_entropy: 0.0
+  init_temperature: 0.001
+  noise_critic_steps: 2
+  gradient_steps: 1
+  target_heads: 0

@@ -1,0 +1,25 @@
+# lerobot-dfx finetune --config_path=configs/dsrl/lift.yaml --base.path=<your pretrained base>
+# The paper's DSRL-NA + DF-ExpEnse hyperparameters for lift (Tables in its appendix). GPU-sized: on a 2-core CPU
+# use the built-in config (configs/builtin/finetune.yaml) instead. The task adapter lands with the task-suite issue.
+base:
+  path: outputs/bases/robomimic_lift
+task: robomimic_lift
+preset: dfexpense
+n_envs: 4
+num_inference_steps: 8
+total_env_steps: 100000  # our budget choice, not a value from the paper
+eval_every: 20000
+eval_episodes: 100
+agent:
+  hidden: 2048
+  layers: 3
+  activation: tanh
+  ensemble_size: 10
+  lr: 0.0003
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  action_magnitude: 1.5
+  target_entropy: 0.0
+  noise_critic_steps: 10
+  gradient_steps: 30

@@ -1,0 +1,26 @@
+# lerobot-dfx finetune --config_path=configs/dsrl/tool_hang.yaml --base.path=<your pretrained base>
+# The paper's Tool Hang setting: a flow base (chunk 8, 10 Euler steps; pretrain with --model.type=flow
+# --model.horizon=16 --model.n_action_steps=8 --model.num_inference_steps=10), b = 1.
+# GPU-sized: on a 2-core CPU use configs/builtin/finetune.yaml. The task adapter lands with the task-suite issue.
+base:
+  path: outputs/bases/robomimic_tool_hang
+task: robomimic_tool_hang
+preset: dfexpense
+n_envs: 4
+num_inference_steps: 10
+total_env_steps: 1000000  # our budget choice, not a value from the paper
+eval_every: 20000
+eval_episodes: 100
+agent:
+  hidden: 2048
+  layers: 3
+  activation: tanh
+  ensemble_size: 10
+  lr: 0.0003
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  action_magnitude: 1.0
+  target_entropy: 0.0
+  noise_critic_steps: 10
+  gradient_steps: 20

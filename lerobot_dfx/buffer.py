@@ -1,0 +1,57 @@
+"""Replay buffer of chunk-level transitions, one row per agent decision, in preallocated tensors.
+
+A row holds what DSRL-NA needs for every agent of the fleet: observation features s (the base's normalized
+conditioning), the noise w the chunk came from, the executed action chunk a (normalized), the reward summed over
+the executed steps, the next observation s', terminal (a real end: no bootstrap) and truncated (a time limit:
+bootstrap through it), and how many of the chunk's steps ran before the episode ended.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed")
+
+
+class ReplayBuffer:
+    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int):
+        if capacity < 1:
+            raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self.data = {
+            "obs": torch.zeros(capacity, obs_dim),
+            "noise": torch.zeros(capacity, noise_dim),
+            "chunk": torch.zeros(capacity, chunk_dim),
+            "reward": torch.zeros(capacity),
+            "next_obs": torch.zeros(capacity, obs_dim),
+            "terminal": torch.zeros(capacity, dtype=torch.bool),
+            "truncated": torch.zeros(capacity, dtype=torch.bool),
+            "executed": torch.zeros(capacity, dtype=torch.long),
+        }
+        self.size = 0
+        self.ptr = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, **rows: Tensor) -> None:
+        """Add a batch of transitions: every field of FIELDS as a tensor with the same leading size."""
+        missing = set(FIELDS) - set(rows)
+        if missing:
+            raise ValueError(f"transition is missing fields {sorted(missing)}")
+        n = rows["reward"].shape[0]
+        idx = (self.ptr + torch.arange(n)) % self.capacity
+        for key in FIELDS:
+            self.data[key][idx] = rows[key].reshape(n, *self.data[key].shape[1:]).to(self.data[key].dtype)
+        self.ptr = (self.ptr + n) % self.capacity
+        self.size = min(self.capacity, self.size + n)
+
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        if self.size == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        idx = torch.randint(self.size, (batch_size,), generator=generator)
+        return {k: v[idx] for k, v in self.data.items()}
+
+    def state_dict(self) -> dict[str, Tensor]:
+        return {**{k: v[: self.size].clone() for k, v in self.data.items()}, "ptr": torch.tensor(self.ptr)}

@@ -1,0 +1,182 @@
+"""The fleet collector: N agents in one gymnasium vector env, chunked decisions, DF-ExpEnse candidate selection.
+
+A decision of agent n executes its chosen chunk step by step; the chunk ends after its last action or at the end
+of the episode, whichever comes first (the rest of the chunk is dropped). Agents whose chunk ended at the same env
+step decide together: their N' x M candidate noises go through the frozen base in one batched call and all
+candidate chunks through the critic ensemble in one call, and DF-ExpEnse normalizes over those N' agents (the whole
+fleet as long as the agents stay in step; an episode end mid-chunk moves an agent out of step).
+
+Every finished decision becomes one replay row (see `ReplayBuffer`). Terminal and truncated are kept apart: the
+critic bootstraps through a time limit, not through a terminal. At an episode end the next observation is the
+env's final observation from the same-step autoreset info, not the next episode's first one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_dfx.base import FrozenBase, ObservationHistory
+from lerobot_dfx.exploration import CandidateSpec, exploration_terms, propose_noises, select_candidates
+from lerobot_dfx.rollout import final_info_value
+
+
+@dataclass
+class ExplorationConfig:
+    # Candidates per agent M, of which p are BC-SR samples (base fed N(0, I)); the p replace p of the M.
+    m: int = 3
+    p: int = 1
+    # Weight of the critic disagreement d in e = v_bar + alpha * d_bar (0: Max-Q).
+    alpha: float = 0.5
+    # 'min' or 'mean' over the K heads for v.
+    value: str = "min"
+    # 'fleet' (over all N x M candidates), 'agent' (each agent's M: isolated agents) or 'none'.
+    normalization: str = "fleet"
+    # 'argmax' of e, or 'sample' from softmax(e / temperature) (V-GPS-like).
+    selection: str = "argmax"
+    temperature: float = 1.0
+
+    def spec(self) -> CandidateSpec:
+        return CandidateSpec(self.m, self.p)
+
+    @property
+    def scored(self) -> bool:
+        """Vanilla DSRL (one actor sample) executes its sample as-is: nothing to score."""
+        return not (self.m == 1 and self.p == 0)
+
+
+@dataclass
+class Decision:
+    """What the selector saw and chose for the agents deciding at one env step (for logging and tests)."""
+
+    agents: np.ndarray
+    noises: Tensor  # [n, M, H, A]
+    chunks: Tensor  # [n, M, n_act, A]
+    is_bcsr: Tensor  # [M]
+    chosen: Tensor  # [n]
+    terms: object | None = None  # ExplorationTerms, None for vanilla
+    q: Tensor | None = None  # [n, M, K]
+
+
+@dataclass
+class CollectorStats:
+    env_steps: int = 0
+    decisions: int = 0
+    episodes: int = 0
+    successes: int = 0
+    bcsr_chosen: int = 0
+    chosen_index_sum: int = 0
+    returns: list = field(default_factory=list)
+
+    def snapshot(self) -> dict:
+        return {
+            "env_steps": self.env_steps, "decisions": self.decisions, "train_episodes": self.episodes,
+            "train_success_rate": self.successes / max(1, self.episodes),
+            "bcsr_win_rate": self.bcsr_chosen / max(1, self.decisions),
+            "chosen_index_mean": self.chosen_index_sum / max(1, self.decisions),
+        }
+
+
+class FleetCollector:
+    def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0):
+        self.venv, self.base, self.agent, self.cfg = venv, base, agent, exploration
+        self.spec = exploration.spec()
+        self.n = venv.num_envs
+        self.generator = torch.Generator().manual_seed(seed)
+        self.seed = seed
+        self.history = ObservationHistory(base.n_obs_steps, keys=tuple(base.observation_keys))
+        self.stats = CollectorStats()
+        self.last_decision: Decision | None = None
+        self.on_decision = None  # optional callback(Decision), e.g. for streaming to Rerun
+
+    def reset(self) -> None:
+        obs, _ = self.venv.reset(seed=self.seed)
+        self.history.reset(obs)
+        n, chunk = self.n, self.base.n_action_steps
+        self.obs_feat = self.base.condition(self.history.get())  # [N, C]; rows are overwritten at each decision
+        self.noise = torch.zeros(n, *self.base.noise_shape)
+        self.chunk = torch.zeros(n, chunk, self.base.action_dim)
+        self.env_chunk = np.zeros((n, chunk, self.base.action_dim), dtype=np.float32)
+        self.step_in_chunk = np.full(n, chunk)  # every agent needs a decision
+        self.reward_acc = np.zeros(n)
+        self.episode_return = np.zeros(n)
+
+    # ---- one decision for a subset of agents ------------------------------------------------------------------
+    @torch.no_grad()
+    def decide(self, agents: np.ndarray) -> Decision:
+        cfg, spec, base = self.cfg, self.spec, self.base
+        s = base.condition({k: v[agents] for k, v in self.history.get().items()})  # [n, C]
+        actor_noise = self.agent.sample_noise(s, spec.m - spec.p, generator=self.generator)
+        noises = propose_noises(actor_noise, spec, generator=self.generator)  # [n, M, H, A]
+        chunks = base.sample_conditioned(s, noises)  # one batched call over n x M
+        n, m = noises.shape[:2]
+        terms, q = None, None
+        if cfg.scored:
+            s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
+            q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)  # one call
+            terms = exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
+            chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
+        else:
+            chosen = torch.zeros(n, dtype=torch.long)
+        rows = torch.arange(n)
+        self.obs_feat[agents] = s
+        self.noise[agents] = noises[rows, chosen]
+        self.chunk[agents] = chunks[rows, chosen]
+        self.env_chunk[agents] = base.to_env_action(chunks[rows, chosen]).cpu().numpy()
+        self.step_in_chunk[agents] = 0
+        self.reward_acc[agents] = 0.0
+        is_bcsr = spec.bcsr_mask()
+        self.stats.decisions += len(agents)
+        self.stats.bcsr_chosen += int(is_bcsr[chosen].sum())
+        self.stats.chosen_index_sum += int(chosen.sum())
+        decision = Decision(agents, noises, chunks, is_bcsr, chosen, terms, q)
+        self.last_decision = decision
+        if self.on_decision is not None:
+            self.on_decision(decision)
+        return decision
+
+    # ---- one env step of the whole fleet ------------------------------------------------------------------------
+    def step(self) -> dict[str, Tensor] | None:
+        """Advance every agent by one env step; returns the replay rows of the decisions that finished (or None)."""
+        chunk_len = self.base.n_action_steps
+        need = np.flatnonzero(self.step_in_chunk >= chunk_len)
+        if len(need):
+            self.decide(need)
+        actions = self.env_chunk[np.arange(self.n), self.step_in_chunk]
+        obs, reward, terminated, truncated, info = self.venv.step(actions)
+        self.reward_acc += reward
+        self.episode_return += reward
+        self.step_in_chunk += 1
+        self.stats.env_steps += self.n
+        ended = terminated | truncated
+        finished = np.flatnonzero(ended | (self.step_in_chunk >= chunk_len))
+
+        rows = None
+        if len(finished):
+            next_obs = {k: np.array(v, copy=True) for k, v in obs.items()}
+            for i in np.flatnonzero(ended):
+                for k in next_obs:
+                    next_obs[k][i] = info["final_obs"][i][k]
+            next_hist = self.history.peek(next_obs)
+            s_next = self.base.condition({k: v[finished] for k, v in next_hist.items()})
+            rows = {
+                "obs": self.obs_feat[finished].clone(),
+                "noise": self.noise[finished].flatten(1).clone(),
+                "chunk": self.chunk[finished].flatten(1).clone(),
+                "reward": torch.as_tensor(self.reward_acc[finished], dtype=torch.float32),
+                "next_obs": s_next,
+                "terminal": torch.as_tensor(terminated[finished]),
+                "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished]),
+                "executed": torch.as_tensor(self.step_in_chunk[finished].copy()),
+            }
+        for i in np.flatnonzero(ended):
+            self.stats.episodes += 1
+            self.stats.successes += bool(final_info_value(info, "is_success", i, default=terminated[i]))
+            self.stats.returns.append(float(self.episode_return[i]))
+            self.episode_return[i] = 0.0
+        self.step_in_chunk[ended] = chunk_len  # the rest of the chunk is dropped: decide anew
+        self.history.push(obs, episode_start=ended)
+        return rows

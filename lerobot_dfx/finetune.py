@@ -1,0 +1,263 @@
+"""`lerobot-dfx finetune`: DSRL-NA finetuning of a frozen base with the DF-ExpEnse fleet collector (Algorithm 1).
+
+    repeat:
+        every agent whose chunk ended decides: M candidates (p BC-SR), scored by Q^A, fleet-normalized, argmax
+        step the fleet one env step; finished decisions go to the replay buffer
+        per finished fleet decision round: `gradient_steps` DSRL-NA updates (Q^A TD, Q^W distillation, actor, temperature)
+        every `eval_every` env steps: evaluate actor -> base with exploration off
+
+Exploration is used for collection only; evaluation runs the finetuned policy plain.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
+from lerobot_dfx.buffer import ReplayBuffer
+from lerobot_dfx.collector import ExplorationConfig, FleetCollector
+from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.evaluate import PolicyRef, env_feature_shapes
+from lerobot_dfx.utils import seed_everything
+
+log = logging.getLogger(__name__)
+
+BUILTIN_BASE = "outputs/bases/two_route"
+
+# Methods as presets of the exploration config (the paper's baselines and ablations).
+PRESETS: dict[str, dict] = {
+    "vanilla": dict(m=1, p=0),  # plain DSRL: one actor sample, executed
+    "maxq": dict(m=3, p=0, alpha=0.0),
+    "maxq_bcsr": dict(m=3, p=1, alpha=0.0),
+    "dfexpense": dict(m=3, p=1, alpha=0.5, value="min", normalization="fleet"),
+    "dfexpense_isolated": dict(m=3, p=1, alpha=0.5, normalization="agent"),
+    "dfexpense_nobcsr": dict(m=3, p=0, alpha=0.5),
+    "dfexpense_mean": dict(m=3, p=1, alpha=0.5, value="mean"),
+    "dfexpense_sample": dict(m=3, p=1, alpha=0.5, selection="sample", temperature=1.0),
+}
+
+
+@dataclass
+class ExplorationOverrides:
+    """Fields left empty take the preset's value."""
+
+    m: int | None = None
+    p: int | None = None
+    alpha: float | None = None
+    value: str | None = None
+    normalization: str | None = None
+    selection: str | None = None
+    temperature: float | None = None
+
+
+def cpu_agent_defaults() -> DSRLConfig:
+    """CPU-sized (2 cores) DSRL-NA for the built-in task; the paper's GPU-sized values are in configs/dsrl/*.yaml.
+
+    Two deviations from the paper, both measured on the built-in task (see docs/results): with 1 gradient step per
+    decision round instead of 20, the target critic must move faster (tau 0.05, not 0.005) for values to
+    propagate back over the ~12 decisions to the reward; and the temperature starts at 0.001, because with the
+    paper's target entropy 0 and a 16-dimensional noise, a temperature near 1 makes the entropy bonus outweigh the
+    sparse reward (longer, failing episodes collect more of it) and the critic learns to prefer failure.
+    """
+    return DSRLConfig(hidden=128, layers=3, ensemble_size=10, lr=1e-3, batch_size=128, gamma=0.97, tau=0.05,
+                      init_temperature=0.001, noise_critic_steps=2, gradient_steps=1, action_magnitude=1.5)
+
+
+@dataclass
+class FinetuneConfig:
+    # The frozen base: a policy folder or Hub id. The built-in default is pretrained on the fly when missing.
+    base: PolicyRef = field(default_factory=lambda: PolicyRef(path=BUILTIN_BASE))
+    task: str = "two_route"
+    # Exploration method: one of vanilla, maxq, maxq_bcsr, dfexpense, dfexpense_isolated, dfexpense_nobcsr,
+    # dfexpense_mean, dfexpense_sample.
+    preset: str = "dfexpense"
+    exploration: ExplorationOverrides = field(default_factory=ExplorationOverrides)
+    agent: DSRLConfig = field(default_factory=cpu_agent_defaults)
+    # Fleet size N (envs collecting in parallel).
+    n_envs: int = 4
+    # Online budget in env steps (summed over the fleet).
+    total_env_steps: int = 24_000
+    # Updates start once the buffer holds this many decisions.
+    learning_starts: int = 256
+    buffer_capacity: int = 1_000_000
+    # Evaluate (exploration off) every this many env steps, over eval_episodes episodes on eval_n_envs envs.
+    eval_every: int = 4_000
+    eval_episodes: int = 100
+    eval_n_envs: int = 10
+    # DDIM / Euler inference steps of the frozen base during finetuning and its evals (paper: 8 for RoboMimic,
+    # 5 for Gym); null keeps the checkpoint's. 4 is the CPU-sized default: the built-in base scores the same with
+    # 4 as with 8 (0.450 vs 0.425 over 200 episodes) at half the cost.
+    num_inference_steps: int | None = 4
+    seed: int = 0
+    # Run folder (default: outputs/finetune/<task>_<preset>_s<seed>).
+    output_dir: str = ""
+    overwrite: bool = False
+    device: str = "cpu"
+
+    def resolved_exploration(self) -> ExplorationConfig:
+        if self.preset not in PRESETS:
+            raise ConfigError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
+        values = dict(PRESETS[self.preset])
+        values.update({f.name: getattr(self.exploration, f.name) for f in fields(self.exploration)
+                       if getattr(self.exploration, f.name) is not None})
+        return ExplorationConfig(**values)
+
+    def validate(self) -> ExplorationConfig:
+        from lerobot_dfx.envs import get_task
+
+        get_task(self.task)
+        try:
+            exploration = self.resolved_exploration()
+            exploration.spec()
+        except ValueError as err:
+            raise ConfigError(str(err)) from err
+        if exploration.scored and self.agent.ensemble_size < 2:
+            raise ConfigError(f"preset {self.preset!r} scores candidates with the ensemble: agent.ensemble_size must be >= 2")
+        for name in ("n_envs", "total_env_steps", "eval_every", "eval_episodes", "eval_n_envs"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.agent.gradient_steps < 0 or self.agent.noise_critic_steps < 0:
+            raise ConfigError("agent.gradient_steps and agent.noise_critic_steps must be >= 0")
+        if exploration.value not in ("min", "mean") or exploration.normalization not in ("fleet", "agent", "none") \
+                or exploration.selection not in ("argmax", "sample"):
+            raise ConfigError(f"invalid exploration settings {asdict(exploration)}")
+        return exploration
+
+    def run_dir(self) -> Path:
+        return Path(self.output_dir or f"outputs/finetune/{self.task}_{self.preset}_s{self.seed}")
+
+
+def ensure_builtin_base(cfg: FinetuneConfig) -> None:
+    if cfg.base.path == BUILTIN_BASE and cfg.task == "two_route" and not Path(BUILTIN_BASE, "model.safetensors").is_file():
+        from lerobot_dfx.pretrain import PretrainConfig, pretrain
+
+        log.info("built-in base missing: pretraining it into %s (cached for later runs)", BUILTIN_BASE)
+        pretrain(PretrainConfig(output_dir=BUILTIN_BASE, overwrite=True))
+
+
+def base_reference(path: str, revision: str | None) -> dict:
+    p = Path(path).expanduser()
+    return {"path": str(p.resolve()) if p.is_dir() else path, "revision": revision}
+
+
+class MetricsLog:
+    """Metrics as JSONL (every row) and CSV (a fixed column set) in the run folder."""
+
+    COLUMNS = ("env_steps", "wall_s", "eval_success_rate", "eval_success_lo", "eval_success_hi", "eval_return",
+               "train_success_rate", "q_action_loss", "q_noise_loss", "actor_loss", "temperature", "entropy",
+               "q_mean", "q_std_heads", "bcsr_win_rate", "chosen_index_mean", "updates")
+
+    def __init__(self, directory: Path):
+        self.jsonl = (directory / "metrics.jsonl").open("w")
+        self.csv_file = (directory / "metrics.csv").open("w", newline="")
+        self.csv = csv.DictWriter(self.csv_file, fieldnames=self.COLUMNS, extrasaction="ignore")
+        self.csv.writeheader()
+        self.rows: list[dict] = []
+
+    def write(self, row: dict) -> None:
+        self.rows.append(row)
+        self.jsonl.write(json.dumps(row) + "\n")
+        self.jsonl.flush()
+        self.csv.writerow(row)
+        self.csv_file.flush()
+
+    def close(self):
+        self.jsonl.close()
+        self.csv_file.close()
+
+
+def evaluate_policy(policy, task: str, episodes: int, n_envs: int, seed: int) -> dict:
+    from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.rollout import run_episodes, summarize
+
+    venv = make_vector_env(task, n_envs)
+    try:
+        results = run_episodes(policy, venv, episodes, seed=seed, obs_keys=tuple(policy.base.observation_keys))
+    finally:
+        venv.close()
+    return summarize(results)
+
+
+def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
+    exploration = cfg.validate()
+    out = cfg.run_dir()
+    if out.exists() and any(out.iterdir()):
+        if not cfg.overwrite:
+            raise ConfigError(f"{out} already exists; pass --overwrite=true to replace it or choose another --output_dir")
+        shutil.rmtree(out)
+    ensure_builtin_base(cfg)
+    seed_everything(cfg.seed)
+
+    from lerobot_dfx.base import FrozenBase
+    from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.finetuned import FinetunedPolicy, agent_dims, save_finetuned
+
+    base = FrozenBase.from_pretrained(cfg.base.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device,
+                                      revision=cfg.base.revision)
+    venv = make_vector_env(cfg.task, cfg.n_envs)
+    base.check_compatible(*env_feature_shapes(venv))
+    dims = agent_dims(base)
+    agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg.agent)
+    buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
+                          dims["chunk_dim"])
+    collector = FleetCollector(venv, base, agent, exploration, seed=cfg.seed)
+    collector.reset()
+    policy = FinetunedPolicy(base, agent)
+    generator = torch.Generator().manual_seed(cfg.seed + 1)
+
+    out.mkdir(parents=True, exist_ok=True)
+    run_config = {**asdict(cfg), "base": base_reference(cfg.base.path, cfg.base.revision),
+                  "exploration_resolved": asdict(exploration), "num_inference_steps": base.num_inference_steps}
+    (out / "run_config.json").write_text(json.dumps(run_config, indent=2))
+    metrics = MetricsLog(out)
+    t0, updates, owed_updates, last = time.time(), 0, 0.0, {}
+    next_eval = 0
+    bar = tqdm(total=cfg.total_env_steps, desc=f"finetune {cfg.preset}", unit="step", disable=not progress,
+               mininterval=2.0)
+    try:
+        while True:
+            steps = collector.stats.env_steps
+            if steps >= next_eval or steps >= cfg.total_env_steps:
+                agent.eval()
+                ev = evaluate_policy(policy, cfg.task, cfg.eval_episodes, cfg.eval_n_envs, seed=10_000 + cfg.seed)
+                agent.train()
+                row = {"env_steps": steps, "wall_s": round(time.time() - t0, 1), "eval_success_rate": ev["success_rate"],
+                       "eval_success_lo": ev["success_ci95"][0], "eval_success_hi": ev["success_ci95"][1],
+                       "eval_return": ev["return_mean"], **collector.stats.snapshot(), **last, "updates": updates}
+                metrics.write(row)
+                bar.set_postfix(eval_success=f"{ev['success_rate']:.2f}")
+                log.info("env steps %d: eval success %.3f", steps, ev["success_rate"])
+                next_eval += cfg.eval_every
+                if steps >= cfg.total_env_steps:
+                    break
+            rows = collector.step()
+            bar.update(cfg.n_envs)
+            if rows is None:
+                continue
+            buffer.add(**rows)
+            if len(buffer) >= cfg.learning_starts:
+                owed_updates += cfg.agent.gradient_steps * len(rows["reward"]) / cfg.n_envs
+                while owed_updates >= 1:
+                    last = agent.update(buffer.sample(cfg.agent.batch_size, generator), base, generator)
+                    updates += 1
+                    owed_updates -= 1
+    finally:
+        bar.close()
+        metrics.close()
+        venv.close()
+    save_finetuned(out, agent, run_config, dims)
+    final = metrics.rows[-1]
+    summary = {"output_dir": str(out), "final_eval_success_rate": final["eval_success_rate"],
+               "initial_eval_success_rate": metrics.rows[0]["eval_success_rate"], "env_steps": final["env_steps"],
+               "updates": updates, "wall_s": round(time.time() - t0, 1), "preset": cfg.preset}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,94 @@
+"""Networks: a plain MLP and a K-head ensemble MLP that evaluates all heads in one batched pass.
+
+The ensemble stores each layer's weights as one [K, in, out] tensor and applies them with a batched matmul, so K
+heads cost one kernel per layer instead of K (no Python loop over heads). Layers are Linear -> LayerNorm -> act,
+as in DSRL's critics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "mish": nn.Mish}
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int, layers: int, activation: str = "tanh", layer_norm: bool = True) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    d = in_dim
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden)] + ([nn.LayerNorm(hidden)] if layer_norm else []) + [ACTIVATIONS[activation]()]
+        d = hidden
+    mods.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*mods)
+
+
+class EnsembleLinear(nn.Module):
+    """K independent linear maps: x [K, B, in] -> [K, B, out] (x [B, in] is shared by all heads)."""
+
+    def __init__(self, k: int, in_dim: int, out_dim: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(k, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.empty(k, 1, out_dim))
+        bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default init, per head
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.ndim == 2:
+            return torch.einsum("bi,kio->kbo", x, self.weight) + self.bias
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleLayerNorm(nn.Module):
+    """LayerNorm over features with a separate affine transform per head."""
+
+    def __init__(self, k: int, dim: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(k, 1, dim))
+        self.bias = nn.Parameter(torch.zeros(k, 1, dim))
+        self.dim = dim
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.nn.functional.layer_norm(x, (self.dim,)) * self.weight + self.bias
+
+
+class EnsembleMLP(nn.Module):
+    """K MLP heads Q_1..Q_K computed together: input [B, in] (or [K, B, in]) -> output [B, K]."""
+
+    def __init__(self, k: int, in_dim: int, hidden: int, layers: int, activation: str = "tanh", layer_norm: bool = True):
+        super().__init__()
+        if k < 1:
+            raise ValueError(f"ensemble size must be >= 1, got {k}")
+        self.k = k
+        mods: list[nn.Module] = []
+        d = in_dim
+        for _ in range(layers):
+            mods += [EnsembleLinear(k, d, hidden)] + ([EnsembleLayerNorm(k, hidden)] if layer_norm else [])
+            mods.append(ACTIVATIONS[activation]())
+            d = hidden
+        mods.append(EnsembleLinear(k, d, 1))
+        self.net = nn.Sequential(*mods)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x).squeeze(-1).transpose(0, 1)  # [K, B, 1] -> [B, K]
+
+    def head(self, index: int) -> nn.Module:
+        """Head `index` as an ordinary nn.Sequential (same weights, copied): for tests and loop baselines."""
+        mods = []
+        for m in self.net:
+            if isinstance(m, EnsembleLinear):
+                lin = nn.Linear(m.weight.shape[1], m.weight.shape[2])
+                lin.weight.data.copy_(m.weight.data[index].T)
+                lin.bias.data.copy_(m.bias.data[index, 0])
+                mods.append(lin)
+            elif isinstance(m, EnsembleLayerNorm):
+                ln = nn.LayerNorm(m.dim)
+                ln.weight.data.copy_(m.weight.data[index, 0])
+                ln.bias.data.copy_(m.bias.data[index, 0])
+                mods.append(ln)
+            else:
+                mods.append(type(m)())
+        return nn.Sequential(*mods)

@@ -1,0 +1,114 @@
+"""Benchmark of DSRL-NA + DF-ExpEnse, measured side by side in one run:
+
+1. per-decision collection compute of `dfexpense` (M=3, p=1, K=10: N x M candidates through the base in one call,
+   scored by the ensemble in one call) over `vanilla` (one actor sample per agent), fleet of N agents;
+2. gradient steps per second of the batched K-head critic ensemble over the same networks evaluated head by head
+   in a Python loop (the critic's TD step alone, and the whole agent update including the frozen base).
+
+    .venv/bin/python scripts/bench_dsrl.py [--base outputs/bases/two_route] [--n-envs 4] [--repeats 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_foundation import make_base  # noqa: E402
+
+from lerobot_dfx.agents.dsrl import DSRLNAAgent  # noqa: E402
+from lerobot_dfx.collector import ExplorationConfig, FleetCollector  # noqa: E402
+from lerobot_dfx.envs import make_vector_env  # noqa: E402
+from lerobot_dfx.finetune import PRESETS, cpu_agent_defaults  # noqa: E402
+from lerobot_dfx.finetuned import agent_dims  # noqa: E402
+
+
+def timed(fn, repeats):
+    fn()
+    t = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t) / repeats
+
+
+class LoopEnsemble(nn.Module):
+    """The same K heads as separate nn.Sequential modules, evaluated one after the other."""
+
+    def __init__(self, ensemble):
+        super().__init__()
+        self.heads = nn.ModuleList([ensemble.head(k) for k in range(ensemble.k)])
+
+    def forward(self, x):
+        return torch.cat([h(x) for h in self.heads], dim=-1)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--base", default="outputs/bases/two_route")
+    parser.add_argument("--steps", type=int, default=4, help="DDIM steps (the finetune default is 4)")
+    parser.add_argument("--n-envs", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args()
+    base, source = make_base(args.base, args.steps)
+    cfg = cpu_agent_defaults()
+    dims = agent_dims(base)
+    agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg)
+    print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, K={cfg.ensemble_size}; "
+          f"batch {cfg.batch_size}; torch threads {torch.get_num_threads()}")
+
+    # 1. collection compute per decision of the whole fleet
+    per_decision = {}
+    for preset in ("vanilla", "dfexpense"):
+        venv = make_vector_env("two_route", args.n_envs)
+        collector = FleetCollector(venv, base, agent, ExplorationConfig(**PRESETS[preset]), seed=0)
+        collector.reset()
+        everyone = np.arange(args.n_envs)
+        per_decision[preset] = timed(lambda: collector.decide(everyone), args.repeats)
+        venv.close()
+    ratio = per_decision["dfexpense"] / per_decision["vanilla"]
+    print(f"per-decision collection compute, fleet of {args.n_envs}: vanilla {per_decision['vanilla'] * 1e3:.1f} ms, "
+          f"dfexpense {per_decision['dfexpense'] * 1e3:.1f} ms -> ratio {ratio:.2f}x (aim <= 1.25x)")
+
+    # 2. gradient steps: batched ensemble vs a Python loop over the same heads
+    b = cfg.batch_size
+    x = torch.randn(b, dims["obs_dim"] + dims["chunk_dim"])
+    y = torch.randn(b, 1)
+    loop = LoopEnsemble(agent.q_action)
+    rates = {}
+    for name, net in (("batched", agent.q_action), ("loop", loop)):
+        opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+
+        def critic_step(net=net, opt=opt):
+            loss = (net(x) - y).pow(2).mean(0).sum()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        rates[name] = 1.0 / timed(critic_step, args.repeats * 3)
+    print(f"critic gradient steps/s (K={cfg.ensemble_size}, batch {b}): batched {rates['batched']:.0f}, "
+          f"head-by-head loop {rates['loop']:.0f} -> {rates['batched'] / rates['loop']:.2f}x (aim >= 3x)")
+
+    batch = {"obs": torch.randn(b, dims["obs_dim"]), "chunk": torch.randn(b, dims["chunk_dim"]),
+             "reward": torch.zeros(b), "next_obs": torch.randn(b, dims["obs_dim"]),
+             "terminal": torch.zeros(b, dtype=torch.bool)}
+    full = {}
+    for name in ("batched", "loop"):
+        a = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg)
+        if name == "loop":
+            a.q_action_target = LoopEnsemble(a.q_action_target).requires_grad_(False)
+            a.q_action, a.q_noise = LoopEnsemble(a.q_action), LoopEnsemble(a.q_noise)
+            a.q_action_optim = torch.optim.Adam(a.q_action.parameters(), lr=cfg.lr)
+            a.q_noise_optim = torch.optim.Adam(a.q_noise.parameters(), lr=cfg.lr)
+        full[name] = 1.0 / timed(lambda a=a: a.update(batch, base), max(3, args.repeats // 5))
+    print(f"full agent updates/s incl. the frozen base's sampling: batched {full['batched']:.2f}, "
+          f"loop {full['loop']:.2f} -> {full['batched'] / full['loop']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""End-to-end `lerobot-dfx finetune` on the built-in task (tiny budgets), presets, checkpoint -> eval, errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from lerobot_dfx.cli import main
+from lerobot_dfx.finetune import PRESETS, FinetuneConfig
+
+
+def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):
+    return [
+        "finetune", f"--base.path={base_dir}", f"--preset={preset}", f"--output_dir={out}", f"--seed={seed}",
+        f"--total_env_steps={steps}", "--eval_every=80", "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=4",
+        "--learning_starts=8", "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3",
+        "--agent.batch_size=8", "--agent.noise_critic_steps=1", "--agent.gradient_steps=1",
+    ]
+
+
+def test_finetune_runs_end_to_end_and_eval_loads_its_checkpoint(tiny_base_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(tiny_args(tiny_base_dir, out)) == 0
+    for name in ("agent.safetensors", "finetune_config.json", "metrics.csv", "metrics.jsonl", "summary.json"):
+        assert (out / name).is_file(), name
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [0, 80, 160]
+    assert rows[-1]["updates"] > 0 and "q_action_loss" in rows[-1] and "bcsr_win_rate" in rows[-1]
+    assert list(csv.DictReader((out / "metrics.csv").open()))[-1]["env_steps"] == "160"
+    config = json.loads((out / "finetune_config.json").read_text())
+    assert config["base"]["path"] == str(tiny_base_dir.resolve())
+    assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
+    assert "eval success" in capsys.readouterr().out
+
+
+def test_same_seed_repeats_the_run(tiny_base_dir, tmp_path):
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"r{k}"
+        assert main(tiny_args(tiny_base_dir, out, steps=80)) == 0
+        runs.append([json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()])
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    assert strip(runs[0]) == strip(runs[1])
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_preset_runs(preset, tiny_base_dir, tmp_path):
+    assert main(tiny_args(tiny_base_dir, tmp_path / preset, preset=preset, steps=48)) == 0
+
+
+def test_presets_resolve_as_documented():
+    assert FinetuneConfig(preset="dfexpense").resolved_exploration().__dict__ == dict(
+        m=3, p=1, alpha=0.5, value="min", normalization="fleet", selection="argmax", temperature=1.0)
+    cfg = FinetuneConfig(preset="maxq")
+    assert cfg.resolved_exploration().alpha == 0.0 and cfg.resolved_exploration().p == 0
+    cfg.exploration.p = 1
+    assert cfg.resolved_exploration().p == 1  # explicit fields override the preset
+
+
+def test_bad_finetune_arguments(tiny_base_dir, tmp_path, capsys):
+    assert main(tiny_args(tiny_base_dir, tmp_path / "a", preset="greedy")) == 2
+    assert "unknown preset 'greedy'" in capsys.readouterr().err
+    assert main(tiny_args(tiny_base_dir, tmp_path / "b") + ["--exploration.p=5"]) == 2
+    assert "p must be in [0, M=3]" in capsys.readouterr().err
+    assert main(tiny_args(tiny_base_dir, tmp_path / "c") + ["--agent.ensemble_size=1"]) == 2
+    assert "ensemble_size must be >= 2" in capsys.readouterr().err
+    assert main(tiny_args(tmp_path / "nobase", tmp_path / "d")) == 2
+    assert "does not exist" in capsys.readouterr().err
