@@ -32,6 +32,7 @@ class EvalConfig:
     seed: int = 1000
     # Where the JSON report is written (empty: do not write one).
     output: str = "outputs/eval/eval.json"
+    # Torch device.
     device: str = "cpu"
 
     def validate(self):

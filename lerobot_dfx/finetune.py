@@ -50,57 +50,58 @@ PRESETS: dict[str, dict] = {
 class ExplorationOverrides:
     """Fields left empty take the preset's value."""
 
+    # Candidates per agent M (BC-SR ones included).
     m: int | None = None
+    # BC-SR candidates p (the frozen base fed N(0, I)), 0 <= p <= M.
     p: int | None = None
+    # Weight of the critic disagreement: e = v_bar + alpha * d_bar (0: Max-Q).
     alpha: float | None = None
+    # 'min' or 'mean' over the K heads for v.
     value: str | None = None
+    # 'fleet' (all N x M candidates), 'agent' (each agent's M) or 'none'.
     normalization: str | None = None
+    # 'argmax' or 'sample' (softmax over e / temperature).
     selection: str | None = None
+    # Softmax temperature of 'sample'.
     temperature: float | None = None
-
-
-def cpu_agent_defaults() -> DSRLConfig:
-    """CPU-sized (2 cores) DSRL-NA for the built-in task; the paper's GPU-sized values are in configs/dsrl/*.yaml.
-
-    Two deviations from the paper, both measured on the built-in task (see docs/results): with 1 gradient step per
-    decision round instead of 20, the target critic must move faster (tau 0.05, not 0.005) for values to
-    propagate back over the ~12 decisions to the reward; and the temperature starts at 0.001, because with the
-    paper's target entropy 0 and a 16-dimensional noise, a temperature near 1 makes the entropy bonus outweigh the
-    sparse reward (longer, failing episodes collect more of it) and the critic learns to prefer failure.
-    """
-    return DSRLConfig(hidden=128, layers=3, ensemble_size=10, lr=1e-3, batch_size=128, gamma=0.97, tau=0.05,
-                      init_temperature=0.001, noise_critic_steps=2, gradient_steps=1, action_magnitude=1.5)
 
 
 @dataclass
 class FinetuneConfig:
     # The frozen base: a policy folder or Hub id. The built-in default is pretrained on the fly when missing.
     base: PolicyRef = field(default_factory=lambda: PolicyRef(path=BUILTIN_BASE))
+    # Task to finetune on (see `lerobot_dfx.envs.TASKS`).
     task: str = "two_route"
     # Exploration method: one of vanilla, maxq, maxq_bcsr, dfexpense, dfexpense_isolated, dfexpense_nobcsr,
     # dfexpense_mean, dfexpense_sample.
     preset: str = "dfexpense"
     exploration: ExplorationOverrides = field(default_factory=ExplorationOverrides)
-    agent: DSRLConfig = field(default_factory=cpu_agent_defaults)
+    agent: DSRLConfig = field(default_factory=DSRLConfig)
     # Fleet size N (envs collecting in parallel).
     n_envs: int = 4
     # Online budget in env steps (summed over the fleet).
     total_env_steps: int = 24_000
     # Updates start once the buffer holds this many decisions.
     learning_starts: int = 256
+    # Replay capacity in decisions (one row per agent decision).
     buffer_capacity: int = 1_000_000
     # Evaluate (exploration off) every this many env steps, over eval_episodes episodes on eval_n_envs envs.
     eval_every: int = 4_000
+    # Episodes per evaluation (paper: 100).
     eval_episodes: int = 100
+    # Parallel envs of the evaluation vector env.
     eval_n_envs: int = 10
     # DDIM / Euler inference steps of the frozen base during finetuning and its evals (paper: 8 for RoboMimic,
     # 5 for Gym); null keeps the checkpoint's. 4 is the CPU-sized default: the built-in base scores the same with
     # 4 as with 8 (0.450 vs 0.425 over 200 episodes) at half the cost.
     num_inference_steps: int | None = 4
+    # Seed of the networks, the env resets, the candidate noises and the replay sampling.
     seed: int = 0
     # Run folder (default: outputs/finetune/<task>_<preset>_s<seed>).
     output_dir: str = ""
+    # Replace an existing run folder (otherwise an existing folder is an error and is left untouched).
     overwrite: bool = False
+    # Torch device of the base and the agent.
     device: str = "cpu"
 
     def resolved_exploration(self) -> ExplorationConfig:

@@ -46,8 +46,11 @@ class ModelConfig:
     n_action_steps: int = 4
     # U-Net channel widths per level. CPU-sized default; LeRobot's own default is (512, 1024, 2048).
     down_dims: tuple[int, ...] = (32, 64)
+    # Temporal convolution kernel size of the U-Net.
     kernel_size: int = 5
+    # GroupNorm groups of the U-Net blocks (must divide every down_dims entry).
     n_groups: int = 8
+    # Width of the diffusion-step (or flow-time) embedding.
     diffusion_step_embed_dim: int = 32
     # Diffusion training steps (the paper: 20 for Lift/Can, 100 for Square). Unused by 'flow'.
     num_train_timesteps: int = 20
@@ -61,13 +64,17 @@ class PretrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     # Where the policy folder is written.
     output_dir: str = "outputs/bases/two_route"
-    # Gradient steps and batch size.
+    # Gradient steps.
     steps: int = 3000
+    # Batch size (training windows per step).
     batch_size: int = 128
     # Adam learning rate (cosine decay after a linear warm-up).
     lr: float = 1e-3
+    # Linear learning-rate warm-up steps.
     warmup_steps: int = 200
+    # AdamW weight decay.
     weight_decay: float = 1e-6
+    # Seed of the initialisation, the batch sampling and the diffusion noise.
     seed: int = 0
     # Log the mean training loss every this many steps.
     log_every: int = 500
@@ -75,6 +82,7 @@ class PretrainConfig:
     overwrite: bool = False
     # When the dataset is the built-in default and is missing, record this many expert demos first.
     builtin_demos: int = 200
+    # Torch device.
     device: str = "cpu"
 
     def validate(self):

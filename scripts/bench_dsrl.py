@@ -25,7 +25,8 @@ from bench_foundation import make_base  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLNAAgent  # noqa: E402
 from lerobot_dfx.collector import ExplorationConfig, FleetCollector  # noqa: E402
 from lerobot_dfx.envs import make_vector_env  # noqa: E402
-from lerobot_dfx.finetune import PRESETS, cpu_agent_defaults  # noqa: E402
+from lerobot_dfx.agents.dsrl import DSRLConfig  # noqa: E402
+from lerobot_dfx.finetune import PRESETS  # noqa: E402
 from lerobot_dfx.finetuned import agent_dims  # noqa: E402
 
 
@@ -56,7 +57,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=30)
     args = parser.parse_args()
     base, source = make_base(args.base, args.steps)
-    cfg = cpu_agent_defaults()
+    cfg = DSRLConfig()
     dims = agent_dims(base)
     agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg)
     print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, K={cfg.ensemble_size}; "

@@ -30,27 +30,42 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 @dataclass
 class DSRLConfig:
-    # Hidden width and number of hidden layers of the actor and both critics (paper: 2048 x 3 on GPU).
-    hidden: int = 256
+    """DSRL-NA hyperparameters. The defaults are CPU-sized (2 cores) for the built-in task; the paper's GPU-sized
+    values (width 2048, 20-30 gradient steps, 10 distillation steps, tau 0.005, ...) are in configs/dsrl/*.yaml.
+
+    Two defaults deviate from the paper on purpose, both measured on the built-in task: with 1 gradient step per
+    decision round instead of 20, the target critic must move faster (tau 0.05, not 0.005) for values to
+    propagate back over the ~12 decisions to the sparse reward; and the temperature starts at 0.001, because with
+    target entropy 0 and a 16-dimensional noise a temperature near 1 makes the entropy bonus outweigh the sparse
+    reward (longer, failing episodes collect more of it) and the critic learns to prefer failure.
+    """
+
+    # Hidden width of the actor and both critics (paper: 2048; HalfCheetah 1024).
+    hidden: int = 128
+    # Hidden layers of each network (paper: 3).
     layers: int = 3
+    # Activation after each LayerNorm (paper: tanh).
     activation: str = "tanh"
-    # Critic ensemble size K (shared by Q^A and Q^W; DF-ExpEnse scores with Q^A).
+    # Critic ensemble size K (shared by Q^A and Q^W; DF-ExpEnse scores with Q^A). Paper: 10 (Walker2d: 2).
     ensemble_size: int = 10
-    lr: float = 3e-4
-    batch_size: int = 256
-    # Discount per decision (one decision executes one action chunk).
-    gamma: float = 0.99
-    # Polyak rate of the target Q^A, applied every gradient step.
-    tau: float = 0.005
+    # Adam learning rate of all networks and the temperature (paper: 3e-4).
+    lr: float = 1e-3
+    # Replay batch size (paper: 256).
+    batch_size: int = 128
+    # Discount per decision (one decision executes one action chunk). Paper: 0.99 (Square 0.999).
+    gamma: float = 0.97
+    # Polyak rate of the target Q^A, applied every gradient step (paper: 0.005).
+    tau: float = 0.05
     # Action magnitude b: the actor's noise lies in [-b, b] (paper: 1.5; Walker 2.5; Tool Hang 1).
     action_magnitude: float = 1.5
-    # SAC target entropy (paper: 0) and initial temperature.
+    # SAC target entropy (paper: 0).
     target_entropy: float = 0.0
-    init_temperature: float = 1.0
-    # Q^W distillation steps per update (paper: 10), each on fresh w ~ N(0, I).
-    noise_critic_steps: int = 10
-    # Gradient steps per decision round of the fleet (paper: 20 or 30).
-    gradient_steps: int = 20
+    # Initial SAC temperature (learned from there).
+    init_temperature: float = 0.001
+    # Q^W distillation steps per update, each on fresh w ~ N(0, I) (paper: 10).
+    noise_critic_steps: int = 2
+    # Gradient steps per decision round of the fleet (paper: 20; Lift 30).
+    gradient_steps: int = 1
     # Heads in the TD target's min: 0 = all K (DSRL-NA), n = n heads drawn at random per update (REDQ-style, less
     # pessimistic with a large K).
     target_heads: int = 0
