@@ -103,6 +103,9 @@ class FinetuneConfig:
     overwrite: bool = False
     # Torch device of the base and the agent.
     device: str = "cpu"
+    # CPU threads for torch (0: torch's default). The networks are small, so one thread is faster than two:
+    # intra-op parallelism costs more than it saves on kernels this size.
+    torch_threads: int = 1
 
     def resolved_exploration(self) -> ExplorationConfig:
         if self.preset not in PRESETS:
@@ -196,6 +199,8 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
             raise ConfigError(f"{out} already exists; pass --overwrite=true to replace it or choose another --output_dir")
         shutil.rmtree(out)
     ensure_builtin_base(cfg)
+    if cfg.torch_threads > 0:
+        torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
 
     from lerobot_dfx.base import FrozenBase

@@ -5,7 +5,7 @@
 2. gradient steps per second of the batched K-head critic ensemble over the same networks evaluated head by head
    in a Python loop (the critic's TD step alone, and the whole agent update including the frozen base).
 
-    .venv/bin/python scripts/bench_dsrl.py [--base outputs/bases/two_route] [--n-envs 4] [--repeats 30]
+    .venv/bin/python scripts/bench_dsrl.py [--base outputs/bases/two_route] [--n-envs 4] [--threads 1]
 """
 
 from __future__ import annotations
@@ -55,7 +55,9 @@ def main():
     parser.add_argument("--steps", type=int, default=4, help="DDIM steps (the finetune default is 4)")
     parser.add_argument("--n-envs", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     base, source = make_base(args.base, args.steps)
     cfg = DSRLConfig()
     dims = agent_dims(base)

@@ -36,20 +36,25 @@ def main():
         final = np.array([rows[-1]["eval_success_rate"] for _, rows in runs])
         initial = np.array([rows[0]["eval_success_rate"] for _, rows in runs])
         wall = np.array([rows[-1]["wall_s"] for _, rows in runs])
+        # Area under the success curve, normalized by the budget (trapezoid over the eval points): sample efficiency.
+        auc = np.array([np.trapezoid([r["eval_success_rate"] for r in rows], [r["env_steps"] for r in rows])
+                        / rows[-1]["env_steps"] for _, rows in runs])
         summary[preset] = {
             "seeds": sorted(s for s, _ in runs), "env_steps": runs[0][1][-1]["env_steps"],
             "final_success_mean": float(final.mean()), "final_success_std": float(final.std()),
             "final_success_per_seed": final.tolist(), "initial_success_mean": float(initial.mean()),
-            "wall_s_mean": float(wall.mean()),
+            "wall_s_mean": float(wall.mean()), "auc_mean": float(auc.mean()), "auc_std": float(auc.std()),
         }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
-    lines = ["| preset | seeds | env steps | eval success at 0 | final eval success (mean ± std) | per seed | wall s |",
-             "|---|---|---:|---:|---:|---|---:|"]
+    lines = ["| preset | seeds | env steps | eval success at 0 | final eval success (mean ± std) | per seed | "
+             "area under the curve (mean ± std) | wall s |",
+             "|---|---|---:|---:|---:|---|---:|---:|"]
     for preset, s in summary.items():
         lines.append(f"| {preset} | {len(s['seeds'])} | {s['env_steps']} | {s['initial_success_mean']:.3f} | "
                      f"{s['final_success_mean']:.3f} ± {s['final_success_std']:.3f} | "
-                     f"{', '.join(f'{x:.2f}' for x in s['final_success_per_seed'])} | {s['wall_s_mean']:.0f} |")
+                     f"{', '.join(f'{x:.2f}' for x in s['final_success_per_seed'])} | "
+                     f"{s['auc_mean']:.3f} ± {s['auc_std']:.3f} | {s['wall_s_mean']:.0f} |")
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

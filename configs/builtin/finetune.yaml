@@ -12,6 +12,7 @@ eval_episodes: 100
 eval_n_envs: 10
 num_inference_steps: 4
 seed: 0
+torch_threads: 1
 agent:
   hidden: 128
   layers: 3
