@@ -20,7 +20,15 @@ import torch
 from torch import Tensor
 
 from lerobot_dfx.base import FrozenBase, ObservationHistory
-from lerobot_dfx.exploration import CandidateSpec, exploration_terms, propose_noises, select_candidates
+from lerobot_dfx.exploration import (
+    NORMALIZATIONS,
+    SELECTIONS,
+    VALUES,
+    CandidateSpec,
+    exploration_terms,
+    propose_noises,
+    select_candidates,
+)
 from lerobot_dfx.rollout import final_info_value
 
 
@@ -38,6 +46,14 @@ class ExplorationConfig:
     # 'argmax' of e, or 'sample' from softmax(e / temperature) (V-GPS-like).
     selection: str = "argmax"
     temperature: float = 1.0
+
+    def __post_init__(self):
+        self.spec()  # M >= 1, 0 <= p <= M
+        for name, allowed in (("value", VALUES), ("normalization", NORMALIZATIONS), ("selection", SELECTIONS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"exploration.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.selection == "sample" and self.temperature <= 0:
+            raise ValueError(f"exploration.temperature must be > 0 for 'sample', got {self.temperature}")
 
     def spec(self) -> CandidateSpec:
         return CandidateSpec(self.m, self.p)
@@ -156,10 +172,12 @@ class FleetCollector:
 
         rows = None
         if len(finished):
-            next_obs = {k: np.array(v, copy=True) for k, v in obs.items()}
-            for i in np.flatnonzero(ended):
-                for k in next_obs:
-                    next_obs[k][i] = info["final_obs"][i][k]
+            next_obs = obs
+            if ended.any():  # the ended agents' next observation is their final one, not the reset one
+                next_obs = {k: np.array(v, copy=True) for k, v in obs.items()}
+                for i in np.flatnonzero(ended):
+                    for k in next_obs:
+                        next_obs[k][i] = info["final_obs"][i][k]
             next_hist = self.history.peek(next_obs)
             s_next = self.base.condition({k: v[finished] for k, v in next_hist.items()})
             rows = {

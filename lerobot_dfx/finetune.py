@@ -120,8 +120,7 @@ class FinetuneConfig:
 
         get_task(self.task)
         try:
-            exploration = self.resolved_exploration()
-            exploration.spec()
+            exploration = self.resolved_exploration()  # ExplorationConfig validates itself
         except ValueError as err:
             raise ConfigError(str(err)) from err
         if exploration.scored and self.agent.ensemble_size < 2:
@@ -131,9 +130,6 @@ class FinetuneConfig:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.agent.gradient_steps < 0 or self.agent.noise_critic_steps < 0:
             raise ConfigError("agent.gradient_steps and agent.noise_critic_steps must be >= 0")
-        if exploration.value not in ("min", "mean") or exploration.normalization not in ("fleet", "agent", "none") \
-                or exploration.selection not in ("argmax", "sample"):
-            raise ConfigError(f"invalid exploration settings {asdict(exploration)}")
         return exploration
 
     def run_dir(self) -> Path:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ import torch
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_foundation import make_base  # noqa: E402
+from bench_foundation import make_base, time_it  # noqa: E402
 
 from lerobot_dfx.agents.dsrl import DSRLNAAgent  # noqa: E402
 from lerobot_dfx.collector import ExplorationConfig, FleetCollector  # noqa: E402
@@ -28,14 +27,6 @@ from lerobot_dfx.envs import make_vector_env  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig  # noqa: E402
 from lerobot_dfx.finetune import PRESETS  # noqa: E402
 from lerobot_dfx.finetuned import agent_dims  # noqa: E402
-
-
-def timed(fn, repeats):
-    fn()
-    t = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t) / repeats
 
 
 class LoopEnsemble(nn.Module):
@@ -72,7 +63,7 @@ def main():
         collector = FleetCollector(venv, base, agent, ExplorationConfig(**PRESETS[preset]), seed=0)
         collector.reset()
         everyone = np.arange(args.n_envs)
-        per_decision[preset] = timed(lambda: collector.decide(everyone), args.repeats)
+        per_decision[preset] = time_it(lambda: collector.decide(everyone), args.repeats)
         venv.close()
     ratio = per_decision["dfexpense"] / per_decision["vanilla"]
     print(f"per-decision collection compute, fleet of {args.n_envs}: vanilla {per_decision['vanilla'] * 1e3:.1f} ms, "
@@ -93,7 +84,7 @@ def main():
             loss.backward()
             opt.step()
 
-        rates[name] = 1.0 / timed(critic_step, args.repeats * 3)
+        rates[name] = 1.0 / time_it(critic_step, args.repeats * 3)
     print(f"critic gradient steps/s (K={cfg.ensemble_size}, batch {b}): batched {rates['batched']:.0f}, "
           f"head-by-head loop {rates['loop']:.0f} -> {rates['batched'] / rates['loop']:.2f}x (aim >= 3x)")
 
@@ -108,7 +99,7 @@ def main():
             a.q_action, a.q_noise = LoopEnsemble(a.q_action), LoopEnsemble(a.q_noise)
             a.q_action_optim = torch.optim.Adam(a.q_action.parameters(), lr=cfg.lr)
             a.q_noise_optim = torch.optim.Adam(a.q_noise.parameters(), lr=cfg.lr)
-        full[name] = 1.0 / timed(lambda a=a: a.update(batch, base), max(3, args.repeats // 5))
+        full[name] = 1.0 / time_it(lambda a=a: a.update(batch, base), max(3, args.repeats // 5))
     print(f"full agent updates/s incl. the frozen base's sampling: batched {full['batched']:.2f}, "
           f"loop {full['loop']:.2f} -> {full['batched'] / full['loop']:.2f}x")
 
