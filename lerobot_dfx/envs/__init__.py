@@ -13,6 +13,8 @@ import gymnasium as gym
 
 from lerobot_dfx.errors import ConfigError
 
+from .faults import FaultTolerantEnv
+
 
 @dataclass(frozen=True)
 class TaskSpec:
@@ -24,6 +26,9 @@ class TaskSpec:
     expert: Callable | None = None  # (rng) -> expert with reset(obs) / act(obs)
     heavy: bool = False  # heavy envs run in subprocesses (AsyncVectorEnv)
     kwargs: dict = field(default_factory=dict)
+    # What "better" means on the task: 'success' (rate over episodes) or 'return' (dense-reward tasks).
+    metric: str = "success"
+    family: str = "builtin"  # builtin, robomimic, bimanual, locomotion, lerobot
 
 
 def _two_route(render_mode=None, **kwargs):
@@ -38,6 +43,24 @@ def _two_route_expert(rng):
     return TwoRouteExpert(rng)
 
 
+def _robosuite(render_mode=None, **kwargs):
+    from .robosuite_env import RobosuiteEnv, RobosuiteTaskConfig
+
+    return RobosuiteEnv(RobosuiteTaskConfig(**kwargs), render_mode=render_mode)
+
+
+def _locomotion(render_mode=None, **kwargs):
+    from .locomotion import LocomotionEnv
+
+    return LocomotionEnv(render_mode=render_mode, **kwargs)
+
+
+def _lerobot(render_mode=None, **kwargs):
+    from .lerobot_envs import make_lerobot_env
+
+    return make_lerobot_env(render_mode=render_mode, **kwargs)
+
+
 TASKS: dict[str, TaskSpec] = {
     "two_route": TaskSpec(
         name="two_route",
@@ -50,6 +73,58 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
+def register_task(spec: TaskSpec) -> TaskSpec:
+    """Add a task to the registry (a plugin's own env, a DexMimicGen task, a real robot env)."""
+    TASKS[spec.name] = spec
+    return spec
+
+
+def _robosuite_expert(factory_name):
+    def make(rng):
+        from . import robosuite_experts
+
+        return getattr(robosuite_experts, factory_name)(rng)
+
+    return make
+
+
+# RoboMimic tasks (robomimic's time limits). Episodes end at the first success on CPU-sized runs (the reference runs
+# to the time limit; success = any successful step either way): pass terminate_on_success=False for the reference.
+for _name, _env, _steps, _text, _expert in (
+    ("robomimic_lift", "Lift", 300, "Lift the cube.", "lift_expert"),
+    ("robomimic_can", "PickPlaceCan", 300, "Pick the can and place it in its bin.", "can_expert"),
+    ("robomimic_square", "NutAssemblySquare", 400, "Fit the square nut onto the square peg.", None),
+    ("robomimic_tool_hang", "ToolHang", 700, "Assemble the frame and hang the tool on it.", None),
+):
+    register_task(TaskSpec(_name, _robosuite, 20, "panda", _text, heavy=True, family="robomimic",
+                           expert=_robosuite_expert(_expert) if _expert else None,
+                           kwargs=dict(env_name=_env, max_episode_steps=_steps, terminate_on_success=True)))
+
+# Bimanual: robosuite's two-arm tasks, the stand-in for DexMimicGen (not installable here), 14-dim actions.
+for _name, _env, _steps, _text in (
+    ("two_arm_lift", "TwoArmLift", 400, "Lift the pot by its two handles with both arms."),
+    ("two_arm_handover", "TwoArmHandover", 400, "Hand the hammer over from one arm to the other."),
+    ("two_arm_transport", "TwoArmTransport", 700, "Transport the hammer from one bin to the other with two arms."),
+):
+    register_task(TaskSpec(_name, _robosuite, 20, "bimanual_panda", _text, heavy=True, family="bimanual",
+                           kwargs=dict(env_name=_env, robots=("Panda", "Panda"), max_episode_steps=_steps,
+                                       terminate_on_success=True)))
+
+# gymnasium locomotion (v5), dense reward, score = return.
+for _name, _env in (("hopper", "Hopper-v5"), ("walker2d", "Walker2d-v5"), ("halfcheetah", "HalfCheetah-v5")):
+    register_task(TaskSpec(_name, _locomotion, 125 if _name != "halfcheetah" else 20, _name,
+                           f"{_env}: move forward as fast as possible.", metric="return", family="locomotion",
+                           kwargs=dict(env_id=_env)))
+
+# LeRobot's own envs through lerobot.envs.make_env. PushT at 96x96 pixels, as lerobot/diffusion_pusht was trained.
+register_task(TaskSpec("pusht", _lerobot, 10, "2d_pointer", "Push the T-shaped block onto the T-shaped target.",
+                       family="lerobot", kwargs=dict(env_type="pusht", obs_type="pixels_agent_pos",
+                                                     observation_height=96, observation_width=96)))
+register_task(TaskSpec("pusht_keypoints", _lerobot, 10, "2d_pointer",
+                       "Push the T-shaped block onto the T-shaped target.", family="lerobot",
+                       kwargs=dict(env_type="pusht", obs_type="environment_state_agent_pos")))
+
+
 def get_task(name: str) -> TaskSpec:
     if name not in TASKS:
         raise ConfigError(f"unknown task {name!r}; available tasks: {', '.join(sorted(TASKS))}")
@@ -58,7 +133,14 @@ def get_task(name: str) -> TaskSpec:
 
 def make_env(task: str, render_mode: str | None = None, **kwargs) -> gym.Env:
     spec = get_task(task)
-    return spec.make(render_mode=render_mode, **{**spec.kwargs, **kwargs})
+    try:
+        return spec.make(render_mode=render_mode, **{**spec.kwargs, **kwargs})
+    except TypeError as err:
+        if "unexpected keyword" not in str(err):
+            raise
+        raise ConfigError(
+            f"task {task!r} does not take env kwargs {sorted(kwargs)} ({err}); its defaults are {spec.kwargs}"
+        ) from err
 
 
 def make_vector_env(task: str, n_envs: int, *, use_async: bool | None = None, **kwargs) -> gym.vector.VectorEnv:
@@ -66,7 +148,7 @@ def make_vector_env(task: str, n_envs: int, *, use_async: bool | None = None, **
     if n_envs < 1:
         raise ConfigError(f"n_envs must be >= 1, got {n_envs}")
     spec = get_task(task)
-    fns = [lambda: make_env(task, **kwargs) for _ in range(n_envs)]
+    fns = [lambda: FaultTolerantEnv(make_env(task, **kwargs)) for _ in range(n_envs)]
     use_async = spec.heavy if use_async is None else use_async
     cls = gym.vector.AsyncVectorEnv if use_async and n_envs > 1 else gym.vector.SyncVectorEnv
     return cls(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
