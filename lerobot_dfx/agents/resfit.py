@@ -1,0 +1,206 @@
+"""ResFiT: off-policy residual RL on top of the frozen base (the paper's Algorithm 2, update part).
+
+Notation: s observation features, a_base = pi_dp(s, w) the base's action chunk for w ~ N(0, I), pi_theta the
+residual actor, Q = [Q_phi_1..Q_phi_K] the critic ensemble. Chunks are flattened and in the base's normalized
+action space; the executed chunk is a = clip(a_base + r, -1, 1) with the residual r = pi_theta(s, a_base).
+
+    residual:  pi_theta(s, a_base) = action_scale * tanh(f_theta(s, a_base)),  f's last layer initialised to zero
+               (training starts exactly at the base); exploration adds N(0, exploration_std) per action entry.
+    Q:   min_phi_k E[(Q_phi_k(s, a) - y)^2],   n-step TD over decisions (the buffer sums the rewards):
+         y = R^(n) + gamma^n (1 - terminal) min(Q_targ_i, Q_targ_j)(s', a'),   (i, j) a random pair of heads,
+         a' = clip(a_base' + pi_targ(s', a_base') + clip(eps, -c, c), -1, 1),  eps ~ N(0, target_noise_std)
+    pi:  max_theta E[mean_k Q_phi_k(s, clip(a_base + pi_theta(s, a_base), -1, 1))]      (after the critic warm-up)
+
+One decision executes one chunk, so gamma and n count decisions (see `lerobot_dfx.nstep`). The residual acts on the
+whole chunk (DF-ExpEnse's candidates are chunks); the reference acts per step.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from lerobot_dfx.exploration import CandidateSpec
+from lerobot_dfx.networks import EnsembleMLP, mlp
+
+
+@dataclass
+class ResFiTConfig:
+    """ResFiT hyperparameters. Defaults are CPU-sized for the built-in task; the reference's values are noted and in
+    configs/resfit/*.yaml (its actor learning rate, 1e-6..5e-6, is tuned for ~1M-step GPU runs: with our budgets of
+    tens of thousands of steps the residual would not move, so the CPU default is 1e-4)."""
+
+    # Hidden width of the residual actor and the critics.
+    hidden: int = 128
+    # Hidden layers of each network.
+    layers: int = 3
+    # Activation after each LayerNorm (reference: relu).
+    activation: str = "relu"
+    # Critic ensemble size K (reference: 10).
+    ensemble_size: int = 10
+    # Residual bound: the residual lies in [-action_scale, action_scale] per action entry, in the base's normalized
+    # action space (reference: 0.1; bimanual 0.2).
+    action_scale: float = 0.1
+    # TD3-style exploration noise added to the executed residual (reference: 0.05).
+    exploration_std: float = 0.05
+    # Target-policy smoothing noise std and clip (reference: clip 0.3).
+    target_noise_std: float = 0.05
+    target_noise_clip: float = 0.3
+    # n-step returns over decisions (reference: 3).
+    n_step: int = 3
+    # Discount per decision (one decision executes one chunk). Reference (per step): 0.99.
+    gamma: float = 0.97
+    # AdamW learning rates (reference: critic 1e-4, actor 1e-6..5e-6; see the class docstring).
+    critic_lr: float = 1e-3
+    actor_lr: float = 1e-4
+    weight_decay: float = 1e-4
+    # Gradient-norm clip of both networks (reference: 1.0).
+    grad_clip: float = 1.0
+    # Polyak rate of the target critic and actor, every gradient step.
+    tau: float = 0.05
+    # Replay batch size (online + offline rows).
+    batch_size: int = 128
+    # Gradient steps per decision round of the fleet: the update-to-data ratio (reference: UTD 4).
+    gradient_steps: int = 1
+    # Critic-only gradient steps before the actor starts learning (reference: 10k env steps of warm-up).
+    critic_warmup_steps: int = 300
+    # Actor update every this many critic updates (TD3's policy delay).
+    actor_delay: int = 2
+    # Fraction of each batch drawn from the demo dataset (reference: 0.5); 0: online only.
+    offline_fraction: float = 0.5
+
+    def validate(self):
+        problems = []
+        if self.action_scale <= 0:
+            problems.append(f"action_scale must be > 0, got {self.action_scale}")
+        if self.n_step < 1:
+            problems.append(f"n_step must be >= 1, got {self.n_step}")
+        if not 0.0 <= self.offline_fraction < 1.0:
+            problems.append(f"offline_fraction must be in [0, 1), got {self.offline_fraction}")
+        if min(self.exploration_std, self.target_noise_std, self.target_noise_clip) < 0:
+            problems.append("exploration_std, target_noise_std and target_noise_clip must be >= 0")
+        if self.actor_delay < 1:
+            problems.append(f"actor_delay must be >= 1, got {self.actor_delay}")
+        if not 0 < self.gamma <= 1:
+            problems.append(f"gamma must be in (0, 1], got {self.gamma}")
+        return problems
+
+
+class ResidualActor(nn.Module):
+    """pi_theta(s, a_base) = action_scale * tanh(f(s, a_base)); f's last layer starts at zero, so pi starts at 0."""
+
+    def __init__(self, obs_dim: int, chunk_dim: int, hidden: int, layers: int, action_scale: float, activation: str):
+        super().__init__()
+        self.action_scale = action_scale
+        self.net = mlp(obs_dim + chunk_dim, hidden, chunk_dim, layers, activation)
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, s: Tensor, a_base: Tensor) -> Tensor:
+        return self.action_scale * torch.tanh(self.net(torch.cat([s, a_base], dim=-1)))
+
+
+class ResFiTAgent(nn.Module):
+    def __init__(self, obs_dim: int, noise_shape: tuple[int, int], chunk_dim: int, cfg: ResFiTConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.noise_shape = tuple(noise_shape)
+        self.chunk_dim = chunk_dim
+        self.actor = ResidualActor(obs_dim, chunk_dim, cfg.hidden, cfg.layers, cfg.action_scale, cfg.activation)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic = EnsembleMLP(cfg.ensemble_size, obs_dim + chunk_dim, cfg.hidden, cfg.layers, cfg.activation)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optim = torch.optim.AdamW(self.actor.parameters(), lr=cfg.actor_lr, weight_decay=cfg.weight_decay)
+        self.critic_optim = torch.optim.AdamW(self.critic.parameters(), lr=cfg.critic_lr, weight_decay=cfg.weight_decay)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+
+    # ---- acting ----------------------------------------------------------------------------------------------
+    def action_values(self, s: Tensor, a: Tensor) -> Tensor:
+        """Q_1..K(s, a) [B, K] for observation features s [B, C] and flattened chunks a [B, n*A]."""
+        return self.critic(torch.cat([s, a], dim=-1))
+
+    def residual_chunk(self, s: Tensor, a_base: Tensor, exploration_std: float = 0.0,
+                       generator: torch.Generator | None = None) -> Tensor:
+        """clip(a_base + pi(s, a_base) [+ N(0, std)], -1, 1) for flattened chunks a_base [B, n*A]."""
+        residual = self.actor(s, a_base)
+        if exploration_std > 0:
+            residual = residual + exploration_std * torch.randn(residual.shape, generator=generator)
+        return (a_base + residual).clamp(-1.0, 1.0)
+
+    @torch.no_grad()
+    def propose_candidates(self, s: Tensor, spec: CandidateSpec, base, generator: torch.Generator | None = None):
+        """M candidates per agent: every a_base from w ~ N(0, I); the p BC-SR ones (first) executed as the base's
+        own sample, the M - p others with the residual and exploration noise. Returns noises [n, M, H, A] and
+        chunks [n, M, n_act, A]."""
+        n = s.shape[0]
+        noises = torch.randn((n, spec.m, *self.noise_shape), generator=generator)
+        base_chunks = base.sample_conditioned(s, noises)  # [n, M, n_act, A]
+        chunks = base_chunks.clone()
+        k = spec.m - spec.p
+        if k:
+            a_base = base_chunks[:, spec.p :].reshape(n * k, -1)
+            s_rep = s.unsqueeze(1).expand(-1, k, -1).reshape(n * k, -1)
+            executed = self.residual_chunk(s_rep, a_base, self.cfg.exploration_std, generator)
+            chunks[:, spec.p :] = executed.reshape(n, k, *base_chunks.shape[2:])
+        return noises, chunks
+
+    @torch.no_grad()
+    def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None) -> Tensor:
+        """Exploration off: a_base (w ~ N(0, I)) plus the residual, no noise. [B, n_act, A]."""
+        noise = torch.randn((s.shape[0], *self.noise_shape), generator=generator)
+        a_base = base.sample_conditioned(s, noise)
+        return self.residual_chunk(s, a_base.flatten(1)).reshape(a_base.shape)
+
+    # ---- learning --------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def td_target(self, reward: Tensor, s_next: Tensor, a_base_next: Tensor, discount: Tensor,
+                  generator: torch.Generator | None = None) -> Tensor:
+        """y = R^(n) + gamma^n (1 - terminal) min over a random pair of target heads; `discount` holds
+        gamma^n (1 - terminal) per row."""
+        cfg = self.cfg
+        eps = (cfg.target_noise_std * torch.randn(a_base_next.shape, generator=generator)).clamp(
+            -cfg.target_noise_clip, cfg.target_noise_clip)
+        a_next = (a_base_next + self.actor_target(s_next, a_base_next) + eps).clamp(-1.0, 1.0)
+        q_next = self.critic_target(torch.cat([s_next, a_next], -1))
+        pair = torch.randperm(q_next.shape[-1], generator=generator)[:2]
+        return reward + discount * q_next[:, pair].amin(-1)
+
+    def update(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict[str, float]:
+        cfg = self.cfg
+        s, a, reward, s_next = batch["obs"], batch["chunk"], batch["reward"], batch["next_obs"]
+        discount = cfg.gamma ** batch["nsteps"].float() * (1.0 - batch["terminal"].float())
+        b = s.shape[0]
+        # The base's chunks at s' (TD target) and at s (actor) in one batched call.
+        with torch.no_grad():
+            noise = torch.randn((2 * b, *self.noise_shape), generator=generator)
+            base_chunks = base.sample_conditioned(torch.cat([s_next, s]), noise).flatten(1)
+            a_base_next, a_base = base_chunks[:b], base_chunks[b:]
+
+        y = self.td_target(reward, s_next, a_base_next, discount, generator)
+        q = self.action_values(s, a)
+        critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
+        self.critic_optim.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
+        self.critic_optim.step()
+        self.updates += 1
+
+        stats = {"q_action_loss": critic_loss.item(), "q_mean": q.mean().item(), "q_std_heads": q.std(-1).mean().item()}
+        if self.updates > cfg.critic_warmup_steps and int(self.updates) % cfg.actor_delay == 0:
+            a_pi = self.residual_chunk(s, a_base)
+            actor_loss = -self.action_values(s, a_pi).mean()
+            self.actor_optim.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+            self.actor_optim.step()
+            stats["actor_loss"] = actor_loss.item()
+            stats["residual_abs"] = (a_pi - a_base).abs().mean().item()
+
+        with torch.no_grad():
+            for net, target in ((self.critic, self.critic_target), (self.actor, self.actor_target)):
+                for p, p_targ in zip(net.parameters(), target.parameters(), strict=True):
+                    p_targ.lerp_(p, cfg.tau)
+        return stats

@@ -1,0 +1,74 @@
+"""Demo transitions for offline/online mixing: a LeRobotDataset cut into decision rows like the collector's.
+
+Each row is one executed chunk of n_action_steps demo actions starting at frame t (every start offset within a
+chunk is used, so every frame starts a row): the observation history at t through the base's conditioning, the
+actions t..t+n-1 in the base's normalized action space, the rewards summed over them, and the history at t+n as the
+next observation. A chunk that reaches the episode's last frame ends the episode: terminal when the demo ended in
+success (`next.success` on its last frame), else truncated (a time limit); its next observation is the last frame's
+(LeRobotDatasets do not store the observation after the last action). n-step rows come from the same
+`NStepAccumulator` as online experience, so both sides of a mixed batch mean the same thing.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from lerobot_dfx.buffer import ReplayBuffer
+from lerobot_dfx.data import ACTION, ChunkWindows
+from lerobot_dfx.errors import DatasetError
+from lerobot_dfx.nstep import NStepAccumulator
+
+REWARD, SUCCESS = "next.reward", "next.success"
+
+
+def demo_decision_rows(dataset, base, batch: int = 2048) -> dict[str, torch.Tensor]:
+    """One-step decision rows of every chunk start in the dataset, ordered by (start offset, episode, frame)."""
+    for key in (REWARD, SUCCESS):
+        if key not in dataset.meta.features:
+            raise DatasetError(f"demo dataset {dataset.root} has no {key!r} column, needed for offline RL rows; it has "
+                               f"{', '.join(sorted(dataset.meta.features))}")
+    n_act = base.n_action_steps
+    windows = ChunkWindows(dataset, base.n_obs_steps, base.n_obs_steps - 1 + n_act, obs_keys=tuple(base.observation_keys))
+    hf = dataset.hf_dataset.with_format("torch")[:]
+    reward = hf[REWARD].float().reshape(-1)
+    success = hf[SUCCESS].bool().reshape(-1)
+    first, last = windows.first, windows.last
+    frames = torch.arange(len(windows))
+    offset = (frames - first) % n_act
+    order = torch.argsort(offset * len(windows) + frames, stable=True)  # offset-major, then episode order and time
+    t = frames[order]
+    end = torch.minimum(t + n_act - 1, last[order])  # last frame the chunk executes
+    ended = t + n_act - 1 >= last[order]
+    steps = torch.arange(n_act)
+    in_chunk = (t[:, None] + steps) <= end[:, None]
+    rewards = (reward[(t[:, None] + steps).clamp(max=len(windows) - 1)] * in_chunk).sum(-1)
+    next_index = torch.where(ended, last[order], t + n_act)
+    terminal = ended & success[last[order]]
+
+    obs, next_obs, chunks = [], [], []
+    for i in range(0, len(t), batch):
+        now, nxt = windows.gather(t[i : i + batch]), windows.gather(next_index[i : i + batch])
+        obs.append(base.condition({k: now[k] for k in base.observation_keys}))
+        next_obs.append(base.condition({k: nxt[k] for k in base.observation_keys}))
+        chunks.append(base.from_env_action(now[ACTION][:, base.n_obs_steps - 1 :]).flatten(1))
+    rows = {
+        "obs": torch.cat(obs), "next_obs": torch.cat(next_obs), "chunk": torch.cat(chunks),
+        "noise": torch.zeros(len(t), base.horizon * base.action_dim), "reward": rewards,
+        "terminal": terminal, "truncated": ended & ~terminal, "executed": in_chunk.sum(-1),
+        "nsteps": torch.ones(len(t), dtype=torch.long), "agent": torch.zeros(len(t), dtype=torch.long),
+    }
+    # Within one start offset the rows of an episode chain decision after decision and its last row ends it, so
+    # n-step windows never cross episodes.
+    return rows
+
+
+def demo_replay(dataset, base, n_step: int, gamma: float) -> ReplayBuffer:
+    """The demo dataset as a replay buffer of n-step decision rows."""
+    rows = demo_decision_rows(dataset, base)
+    rows = NStepAccumulator(n_step, gamma, n_agents=1).add(rows)
+    if rows is None:
+        raise DatasetError(f"demo dataset {dataset.root} gives no transitions")
+    rows.pop("agent")
+    buffer = ReplayBuffer(len(rows["reward"]), rows["obs"].shape[1], rows["noise"].shape[1], rows["chunk"].shape[1])
+    buffer.add(**rows)
+    return buffer

@@ -1,0 +1,228 @@
+"""ResFiT: the residual actor starts at the base, the base never changes, n-step rows are right for a fleet across
+episode ends and time limits, demo rows mix into batches, and `--algo resfit` runs every preset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
+from lerobot_dfx.collector import ExplorationConfig, FleetCollector
+from lerobot_dfx.exploration import CandidateSpec
+from lerobot_dfx.finetuned import agent_dims
+from lerobot_dfx.nstep import NStepAccumulator
+
+GAMMA = 0.9
+
+
+def tiny_agent(base, **overrides):
+    dims = agent_dims(base)
+    cfg = ResFiTConfig(hidden=16, layers=2, ensemble_size=3, batch_size=8, **overrides)
+    return ResFiTAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg)
+
+
+def test_the_zero_initialised_residual_executes_exactly_the_base_action(tiny_base):
+    agent = tiny_agent(tiny_base, exploration_std=0.0)
+    s = torch.randn(3, agent_dims(tiny_base)["obs_dim"])
+    noises, chunks = agent.propose_candidates(s, CandidateSpec(m=3, p=1), tiny_base, torch.Generator().manual_seed(0))
+    assert torch.equal(chunks, tiny_base.sample_conditioned(s, noises))  # every candidate: the base's own sample
+    chunk = agent.policy_chunk(s, tiny_base, torch.Generator().manual_seed(1))
+    noise = torch.randn((3, *tiny_base.noise_shape), generator=torch.Generator().manual_seed(1))
+    assert torch.equal(chunk, tiny_base.sample_conditioned(s, noise))
+
+
+def test_exploration_noise_only_touches_the_actor_candidates_not_bcsr(tiny_base):
+    agent = tiny_agent(tiny_base, exploration_std=0.05)
+    s = torch.randn(2, agent_dims(tiny_base)["obs_dim"])
+    noises, chunks = agent.propose_candidates(s, CandidateSpec(m=3, p=1), tiny_base, torch.Generator().manual_seed(0))
+    base_chunks = tiny_base.sample_conditioned(s, noises)
+    assert torch.equal(chunks[:, 0], base_chunks[:, 0])  # BC-SR: the base's sample, no residual
+    delta = (chunks[:, 1:] - base_chunks[:, 1:]).abs()
+    assert 0 < delta.mean() < 0.2 and chunks.abs().max() <= 1.0
+
+
+def test_nstep_rows_per_agent_across_a_terminal_and_a_time_limit():
+    # Three agents, decisions interleaved as a fleet produces them. Agent 0: r = 1, 2, 3 (terminal), then 4, 5.
+    # Agent 1: r = 10, 20 (time limit). Agent 2: r = 100, 200, 300, 400 (episode goes on).
+    script = [  # (agent, reward, terminal, truncated)
+        (0, 1.0, False, False), (1, 10.0, False, False), (2, 100.0, False, False),
+        (0, 2.0, False, False), (1, 20.0, False, True), (2, 200.0, False, False),
+        (0, 3.0, True, False), (2, 300.0, False, False), (0, 4.0, False, False), (2, 400.0, False, False),
+        (0, 5.0, False, False),
+    ]
+    acc, out = NStepAccumulator(3, GAMMA, n_agents=3), []
+    for i, (agent, r, term, trunc) in enumerate(script):
+        rows = acc.add({"obs": torch.tensor([[float(i)]]), "noise": torch.zeros(1, 1), "chunk": torch.zeros(1, 1),
+                        "executed": torch.tensor([4]), "reward": torch.tensor([r]), "next_obs": torch.tensor([[i + 0.5]]),
+                        "terminal": torch.tensor([term]), "truncated": torch.tensor([trunc]),
+                        "nsteps": torch.tensor([1]), "agent": torch.tensor([agent])})
+        if rows is not None:
+            out += [{k: v[j].item() for k, v in rows.items()} for j in range(len(rows["reward"]))]
+    g = GAMMA
+    got = {(r["agent"], r["obs"]): (r["reward"], r["nsteps"], r["next_obs"], r["terminal"], r["truncated"]) for r in out}
+    expected = {
+        (0, 0.0): (1 + g * 2 + g * g * 3, 3, 6.5, True, False),  # full window ending in the terminal
+        (0, 3.0): (2 + g * 3, 2, 6.5, True, False),  # cut at the terminal
+        (0, 6.0): (3.0, 1, 6.5, True, False),
+        (1, 1.0): (10 + g * 20, 2, 4.5, False, True),  # cut at the time limit: bootstraps from the final obs
+        (1, 4.0): (20.0, 1, 4.5, False, True),
+        (2, 2.0): (100 + g * 200 + g * g * 300, 3, 7.5, False, False),
+        (2, 5.0): (200 + g * 300 + g * g * 400, 3, 9.5, False, False),
+        (0, 8.0): (4 + g * 5, None, None, None, None),  # still pending: not emitted yet
+    }
+    expected.pop((0, 8.0))
+    assert set(got) == set(expected)
+    for key, (reward, nsteps, next_obs, term, trunc) in expected.items():
+        assert got[key][0] == pytest.approx(reward) and got[key][1:] == (nsteps, next_obs, term, trunc), key
+
+
+def test_nstep_td_target_discounts_by_gamma_to_the_nsteps(tiny_base):
+    agent = tiny_agent(tiny_base, n_step=3, gamma=GAMMA)
+    d = agent_dims(tiny_base)
+    s_next, a_next = torch.randn(4, d["obs_dim"]), torch.rand(4, d["chunk_dim"]) * 2 - 1
+    reward = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    nsteps, terminal = torch.tensor([3, 2, 1, 3]), torch.tensor([False, False, False, True])
+    discount = GAMMA ** nsteps.float() * (1 - terminal.float())
+    agent.cfg.target_noise_std = 0.0  # no smoothing: the target is a deterministic function
+    y = agent.td_target(reward, s_next, a_next, discount, torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(0)
+    torch.randn(a_next.shape, generator=g)  # td_target draws the smoothing noise first (scaled by 0 here) ...
+    pair = torch.randperm(3, generator=g)[:2]  # ... then the random pair of heads
+    a = (a_next + agent.actor_target(s_next, a_next)).clamp(-1, 1)
+    q = agent.critic_target(torch.cat([s_next, a], -1))[:, pair].amin(-1)
+    torch.testing.assert_close(y, reward + discount * q)
+    assert y[3] == reward[3]  # a terminal does not bootstrap
+
+
+def test_collector_rows_through_nstep_in_a_vector_env_of_several_agents(tiny_base):
+    """Against a hand computation from each agent's own one-step rows: episode ends (time limit 6, chunks of 4,
+    so a chunk is cut) and agents out of step."""
+    from lerobot_dfx.envs import make_vector_env
+
+    venv = make_vector_env("two_route", 3, max_episode_steps=6)
+    agent = tiny_agent(tiny_base)
+    collector = FleetCollector(venv, tiny_base, agent, ExplorationConfig(m=3, p=1), seed=0)
+    collector.reset()
+    acc, one_step, n_step = NStepAccumulator(3, GAMMA, 3), [], []
+    for _ in range(40):
+        rows = collector.step()
+        if rows is None:
+            continue
+        one_step += [{k: v[j] for k, v in rows.items()} for j in range(len(rows["reward"]))]
+        out = acc.add(rows)
+        if out is not None:
+            n_step += [{k: v[j] for k, v in out.items()} for j in range(len(out["reward"]))]
+    venv.close()
+    assert any(r["truncated"] for r in one_step) and any(r["executed"] < 4 for r in one_step)
+    by_agent = {a: [r for r in one_step if r["agent"] == a] for a in range(3)}
+    checked = 0
+    for row in n_step:
+        seq = by_agent[int(row["agent"])]
+        i = next(i for i, r in enumerate(seq) if torch.equal(r["obs"], row["obs"]) and torch.equal(r["chunk"], row["chunk"]))
+        window = []
+        for r in seq[i : i + 3]:
+            window.append(r)
+            if r["terminal"] or r["truncated"]:
+                break
+        assert int(row["nsteps"]) == len(window)
+        assert float(row["reward"]) == pytest.approx(sum(GAMMA**k * float(r["reward"]) for k, r in enumerate(window)))
+        assert torch.equal(row["next_obs"], window[-1]["next_obs"])
+        assert bool(row["truncated"]) == bool(window[-1]["truncated"]) and bool(row["terminal"]) == bool(window[-1]["terminal"])
+        checked += 1
+    assert checked >= 10
+
+
+def test_training_leaves_the_base_bit_identical_and_moves_the_residual(tiny_base):
+    from lerobot_dfx.buffer import ReplayBuffer
+    from lerobot_dfx.envs import make_vector_env
+
+    before = {k: v.clone() for k, v in tiny_base.policy.state_dict().items()}
+    venv = make_vector_env("two_route", 2)
+    agent = tiny_agent(tiny_base, critic_warmup_steps=0, actor_delay=1, offline_fraction=0.0)
+    dims = agent_dims(tiny_base)
+    buffer = ReplayBuffer(1000, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1], dims["chunk_dim"])
+    collector = FleetCollector(venv, tiny_base, agent, ExplorationConfig(), seed=0)
+    collector.reset()
+    g = torch.Generator().manual_seed(0)
+    actor_before = [p.clone() for p in agent.actor.parameters()]
+    for _ in range(60):
+        rows = collector.step()
+        if rows is not None:
+            buffer.add(**rows)
+        if len(buffer) >= 8:
+            stats = agent.update(buffer.sample(8, g), tiny_base, g)
+    venv.close()
+    assert "actor_loss" in stats and np.isfinite(stats["q_action_loss"])
+    assert all(torch.equal(v, tiny_base.policy.state_dict()[k]) for k, v in before.items())
+    assert not all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+
+
+def test_demo_rows_cover_every_frame_and_end_episodes_like_the_env(demo_dataset, tiny_base):
+    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.offline import demo_decision_rows, demo_replay
+
+    dataset = load_dataset("local/test", str(demo_dataset))
+    rows = demo_decision_rows(dataset, tiny_base)
+    frames = dataset.meta.total_frames
+    assert len(rows["reward"]) == frames  # every frame starts one row
+    hf = dataset.hf_dataset.with_format("torch")[:]
+    # Each episode ends once per start offset that fits in it: terminal iff the demo succeeded.
+    episodes = dataset.meta.total_episodes
+    ends = rows["terminal"] | rows["truncated"]
+    assert episodes <= int(ends.sum()) <= 4 * episodes
+    assert float(rows["reward"].sum()) == pytest.approx(float(hf["next.reward"].sum()) * 4)  # each frame in 4 chunks
+    replay = demo_replay(dataset, tiny_base, n_step=3, gamma=GAMMA)
+    assert len(replay) == frames and int(replay.data["nsteps"].max()) == 3
+
+
+def test_batches_mix_online_and_demo_rows_by_the_offline_fraction():
+    from lerobot_dfx.buffer import ReplayBuffer
+    from lerobot_dfx.finetune import sample_batch
+
+    def filled(value):
+        buf = ReplayBuffer(10, 1, 1, 1)
+        buf.add(obs=torch.full((10, 1), value), noise=torch.zeros(10, 1), chunk=torch.zeros(10, 1),
+                reward=torch.zeros(10), next_obs=torch.zeros(10, 1), terminal=torch.zeros(10, dtype=torch.bool),
+                truncated=torch.zeros(10, dtype=torch.bool), executed=torch.ones(10), nsteps=torch.ones(10))
+        return buf
+
+    batch = sample_batch(filled(1.0), filled(-1.0), ResFiTConfig(batch_size=20, offline_fraction=0.25),
+                         torch.Generator().manual_seed(0))
+    assert batch["obs"].shape == (20, 1) and int((batch["obs"] < 0).sum()) == 5
+
+
+def resfit_args(base_dir, demos, out, preset, task="two_route", steps=96, extra=()):
+    return [
+        "finetune", "--algo=resfit", f"--base.path={base_dir}", f"--task={task}", f"--preset={preset}",
+        f"--output_dir={out}", f"--total_env_steps={steps}", f"--eval_every={steps}", "--eval_episodes=2",
+        "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", "--resfit.hidden=16", "--resfit.layers=2",
+        "--resfit.ensemble_size=3", "--resfit.batch_size=8", "--resfit.critic_warmup_steps=2",
+        f"--demos.root={demos}", "--demos.repo_id=local/test", *extra,
+    ]
+
+
+@pytest.mark.parametrize("preset", ["vanilla", "maxq", "maxq_bcsr", "dfexpense", "dfexpense_isolated",
+                                    "dfexpense_nobcsr", "dfexpense_mean", "dfexpense_sample"])
+def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, tiny_base_dir, demo_dataset, tmp_path):
+    from lerobot_dfx.cli import main
+
+    out = tmp_path / "run"
+    assert main(resfit_args(tiny_base_dir, demo_dataset, out, preset)) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algo"] == "resfit" and summary["env_steps"] == 96 and summary["updates"] > 0
+    config = json.loads((out / "run_config.json").read_text())
+    assert config["offline_rows"] > 0
+    assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
+
+
+def test_resfit_without_demos_for_another_task_is_a_clear_error(tiny_base_dir, tmp_path):
+    from lerobot_dfx.errors import ConfigError
+    from lerobot_dfx.finetune import FinetuneConfig, finetune
+
+    cfg = FinetuneConfig(algo="resfit", task="hopper", output_dir=str(tmp_path / "r"))
+    cfg.base.path = str(tiny_base_dir)
+    with pytest.raises(ConfigError, match="--demos.root"):
+        finetune(cfg, progress=False)
