@@ -3,7 +3,8 @@
 A row holds what DSRL-NA needs for every agent of the fleet: observation features s (the base's normalized
 conditioning), the noise w the chunk came from, the executed action chunk a (normalized), the reward summed over
 the executed steps, the next observation s', terminal (a real end: no bootstrap) and truncated (a time limit:
-bootstrap through it), and how many of the chunk's steps ran before the episode ended.
+bootstrap through it), how many of the chunk's steps ran before the episode ended, and how many decisions the row
+spans (1, or up to n for n-step rows; the TD target discounts its bootstrap by gamma^nsteps).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed")
+FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed", "nsteps")
 
 
 class ReplayBuffer:
@@ -28,6 +29,7 @@ class ReplayBuffer:
             "terminal": torch.zeros(capacity, dtype=torch.bool),
             "truncated": torch.zeros(capacity, dtype=torch.bool),
             "executed": torch.zeros(capacity, dtype=torch.long),
+            "nsteps": torch.ones(capacity, dtype=torch.long),
         }
         self.size = 0
         self.ptr = 0

@@ -2,8 +2,10 @@
 
     lerobot-dfx finetune [--field=value ...] [--config_path=configs/....yaml]
     lerobot-dfx demos    [...]
+    lerobot-dfx import-robomimic --hdf5_path=low_dim.hdf5 --task=robomimic_lift --output_dir=...
     lerobot-dfx pretrain [...]
     lerobot-dfx eval     [...]
+    lerobot-dfx push     --folder=outputs/finetune/<run> --repo_id=user/name [--private=true]
 
 `lerobot-dfx <command> --help` lists every field with its meaning.
 """
@@ -24,6 +26,14 @@ def _demos(argv):
 
     cfg = draccus.parse(DemosConfig, args=argv, prog="lerobot-dfx demos")
     summary = record_demos(cfg)
+    print(json.dumps(summary, indent=2))
+
+
+def _import_robomimic(argv):
+    from lerobot_dfx.robomimic_import import RobomimicImportConfig, import_robomimic
+
+    cfg = draccus.parse(RobomimicImportConfig, args=argv, prog="lerobot-dfx import-robomimic")
+    summary = import_robomimic(cfg)
     print(json.dumps(summary, indent=2))
 
 
@@ -52,22 +62,34 @@ def _finetune(argv):
 
     cfg = draccus.parse(FinetuneConfig, args=argv, prog="lerobot-dfx finetune")
     summary = finetune(cfg)
-    print(f"{summary['preset']}: eval success {summary['initial_eval_success_rate']:.3f} -> "
-          f"{summary['final_eval_success_rate']:.3f} after {summary['env_steps']} env steps "
+    key = "eval_return" if summary["metric"] == "return" else "eval_success_rate"
+    print(f"{summary['preset']}: {key.replace('_', ' ')} {summary['initial_' + key]:.3f} -> "
+          f"{summary['final_' + key]:.3f} after {summary['env_steps']} env steps "
           f"({summary['updates']} updates, {summary['wall_s']:.0f} s); saved {summary['output_dir']}")
+
+
+def _push(argv):
+    from lerobot_dfx.hub import PushConfig, files_to_upload, push
+
+    cfg = draccus.parse(PushConfig, args=argv, prog="lerobot-dfx push")
+    url = push(cfg)
+    print(f"pushed {len(files_to_upload(cfg.folder))} files of {cfg.folder} to {url}")
 
 
 COMMANDS = {
     "finetune": (_finetune, "DSRL-NA finetuning with DF-ExpEnse exploration (the main job)"),
     "demos": (_demos, "record scripted-expert episodes as a LeRobotDataset"),
+    "import-robomimic": (_import_robomimic, "convert a robomimic low_dim.hdf5 into a LeRobotDataset"),
     "pretrain": (_pretrain, "behaviour-clone a diffusion (or flow) policy on a LeRobotDataset"),
     "eval": (_eval, "success rate (95% interval) and return of a policy"),
+    "push": (_push, "upload a finetuned policy folder to the Hugging Face Hub"),
 }
 
 
 def usage() -> str:
     lines = ["usage: lerobot-dfx <command> [--field=value ...] [--config_path=FILE]", "", "commands:"]
-    lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items()]
+    width = max(10, *(len(name) for name in COMMANDS))
+    lines += [f"  {name:<{width}} {help_}" for name, (_, help_) in COMMANDS.items()]
     lines += ["", "`lerobot-dfx <command> --help` explains every field."]
     return "\n".join(lines)
 

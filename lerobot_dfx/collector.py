@@ -26,7 +26,6 @@ from lerobot_dfx.exploration import (
     VALUES,
     CandidateSpec,
     exploration_terms,
-    propose_noises,
     select_candidates,
 )
 from lerobot_dfx.rollout import final_info_value
@@ -85,6 +84,7 @@ class CollectorStats:
     successes: int = 0
     bcsr_chosen: int = 0
     chosen_index_sum: int = 0
+    env_faults: int = 0  # episodes ended by an env fault (raised or non-finite step), see envs/faults.py
     returns: list = field(default_factory=list)
 
     def snapshot(self) -> dict:
@@ -93,6 +93,7 @@ class CollectorStats:
             "train_success_rate": self.successes / max(1, self.episodes),
             "bcsr_win_rate": self.bcsr_chosen / max(1, self.decisions),
             "chosen_index_mean": self.chosen_index_sum / max(1, self.decisions),
+            "env_faults": self.env_faults,
         }
 
 
@@ -107,6 +108,7 @@ class FleetCollector:
         self.stats = CollectorStats()
         self.last_decision: Decision | None = None
         self.on_decision = None  # optional callback(Decision), e.g. for streaming to Rerun
+        self.on_step = None  # optional callback(actions, obs, reward, terminated, truncated, info) after each env step
 
     def reset(self) -> None:
         obs, _ = self.venv.reset(seed=self.seed)
@@ -125,9 +127,9 @@ class FleetCollector:
     def decide(self, agents: np.ndarray) -> Decision:
         cfg, spec, base = self.cfg, self.spec, self.base
         s = base.condition({k: v[agents] for k, v in self.history.get().items()})  # [n, C]
-        actor_noise = self.agent.sample_noise(s, spec.m - spec.p, generator=self.generator)
-        noises = propose_noises(actor_noise, spec, generator=self.generator)  # [n, M, H, A]
-        chunks = base.sample_conditioned(s, noises)  # one batched call over n x M
+        # [n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
+        # its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk).
+        noises, chunks = self.agent.propose_candidates(s, spec, base, generator=self.generator)
         n, m = noises.shape[:2]
         terms, q = None, None
         if cfg.scored:
@@ -167,6 +169,8 @@ class FleetCollector:
         self.episode_return += reward
         self.step_in_chunk += 1
         self.stats.env_steps += self.n
+        if self.on_step is not None:  # before the episode returns of ended agents are reset
+            self.on_step(actions, obs, reward, terminated, truncated, info)
         ended = terminated | truncated
         finished = np.flatnonzero(ended | (self.step_in_chunk >= chunk_len))
 
@@ -189,10 +193,13 @@ class FleetCollector:
                 "terminal": torch.as_tensor(terminated[finished]),
                 "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished]),
                 "executed": torch.as_tensor(self.step_in_chunk[finished].copy()),
+                "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.nstep)
+                "agent": torch.as_tensor(finished),
             }
         for i in np.flatnonzero(ended):
             self.stats.episodes += 1
             self.stats.successes += bool(final_info_value(info, "is_success", i, default=terminated[i]))
+            self.stats.env_faults += bool(final_info_value(info, "env_fault", i, default=False))
             self.stats.returns.append(float(self.episode_return[i]))
             self.episode_return[i] = 0.0
         self.step_in_chunk[ended] = chunk_len  # the rest of the chunk is dropped: decide anew

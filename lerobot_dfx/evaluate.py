@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream
 
 
 @dataclass
@@ -22,6 +24,8 @@ class EvalConfig:
     policy: PolicyRef = field(default_factory=PolicyRef)
     # Task to evaluate on (see `lerobot_dfx.envs.TASKS`).
     task: str = "two_route"
+    # Keyword arguments for the task's env, as JSON (e.g. '{"max_episode_steps": 100}').
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Number of episodes; each of the n_envs envs runs a fixed share of them.
     episodes: int = 200
     # Parallel envs in the vector env.
@@ -34,6 +38,8 @@ class EvalConfig:
     output: str = "outputs/eval/eval.json"
     # Torch device.
     device: str = "cpu"
+    # Stream the executed chunks and episode results to Rerun (--rerun.mode=spawn|connect|save), see docs/rerun.md.
+    rerun: RerunConfig = field(default_factory=RerunConfig)
 
     def validate(self):
         if self.episodes < 1:
@@ -53,24 +59,31 @@ def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...
 
 def evaluate(cfg: EvalConfig) -> dict:
     cfg.validate()
+    cfg.rerun.validate()
     from lerobot_dfx.base import FrozenBase
     from lerobot_dfx.envs import make_vector_env
     from lerobot_dfx.finetuned import is_finetuned_dir, load_finetuned
     from lerobot_dfx.rollout import BasePolicy, run_episodes, summarize
 
     if is_finetuned_dir(cfg.policy.path):  # a `lerobot-dfx finetune` run: actor -> base, exploration off
-        policy = load_finetuned(cfg.policy.path, device=cfg.device, num_inference_steps=cfg.num_inference_steps)
+        policy = load_finetuned(cfg.policy.path, device=cfg.device, num_inference_steps=cfg.num_inference_steps,
+                                seed=cfg.seed, revision=cfg.policy.revision)
         base = policy.base
     else:  # a plain pretrained base fed N(0, I) noise
         base = FrozenBase.from_pretrained(
             cfg.policy.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device, revision=cfg.policy.revision
         )
         policy = BasePolicy(base, seed=cfg.seed)
-    venv = make_vector_env(cfg.task, cfg.n_envs)
+    venv = make_vector_env(cfg.task, cfg.n_envs, **cfg.env_kwargs)
+    stream = RerunStream(cfg.rerun, run_dir=Path(cfg.output).parent if cfg.output else None, task=cfg.task,
+                         env_kwargs=cfg.env_kwargs, n_agents=cfg.n_envs, recording_name="eval", section="eval")
     try:
         base.check_compatible(*env_feature_shapes(venv))
-        results = run_episodes(policy, venv, cfg.episodes, seed=cfg.seed, obs_keys=tuple(base.observation_keys))
+        results = run_episodes(stream.wrap_policy(policy), venv, cfg.episodes, seed=cfg.seed,
+                               obs_keys=tuple(base.observation_keys))
+        stream.log_eval_results(results)
     finally:
+        stream.close()
         venv.close()
     report = {"task": cfg.task, "policy": cfg.policy.path, "num_inference_steps": base.num_inference_steps,
               **summarize(results), "config": asdict(cfg)}

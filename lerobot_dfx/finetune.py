@@ -1,10 +1,13 @@
-"""`lerobot-dfx finetune`: DSRL-NA finetuning of a frozen base with the DF-ExpEnse fleet collector (Algorithm 1).
+"""`lerobot-dfx finetune`: DSRL-NA (Algorithm 1) or ResFiT (Algorithm 2) finetuning of a frozen base with the
+DF-ExpEnse fleet collector.
 
     repeat:
-        every agent whose chunk ended decides: M candidates (p BC-SR), scored by Q^A, fleet-normalized, argmax
-        step the fleet one env step; finished decisions go to the replay buffer
-        per finished fleet decision round: `gradient_steps` DSRL-NA updates (Q^A TD, Q^W distillation, actor, temperature)
-        every `eval_every` env steps: evaluate actor -> base with exploration off
+        every agent whose chunk ended decides: M candidates (p BC-SR), scored by the critic ensemble,
+        fleet-normalized, argmax
+        step the fleet one env step; finished decisions go to the replay buffer (ResFiT: as n-step rows, per agent)
+        per finished fleet decision round: `gradient_steps` updates (DSRL-NA: Q^A TD, Q^W distillation, actor,
+        temperature; ResFiT: critic TD, delayed residual actor), ResFiT's batches mixing demo rows in
+        every `eval_every` env steps: evaluate the finetuned policy with exploration off
 
 Exploration is used for collection only; evaluation runs the finetuned policy plain.
 """
@@ -18,20 +21,26 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import torch
 from tqdm import tqdm
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
+from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
 from lerobot_dfx.buffer import ReplayBuffer
 from lerobot_dfx.collector import ExplorationConfig, FleetCollector
+from lerobot_dfx.nstep import NStepAccumulator
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.evaluate import PolicyRef, env_feature_shapes
+from lerobot_dfx.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
 from lerobot_dfx.utils import seed_everything
+from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector
 
 log = logging.getLogger(__name__)
 
 BUILTIN_BASE = "outputs/bases/two_route"
+ALGOS = ("dsrl", "resfit")
 
 # Methods as presets of the exploration config (the paper's baselines and ablations).
 PRESETS: dict[str, dict] = {
@@ -72,11 +81,23 @@ class FinetuneConfig:
     base: PolicyRef = field(default_factory=lambda: PolicyRef(path=BUILTIN_BASE))
     # Task to finetune on (see `lerobot_dfx.envs.TASKS`).
     task: str = "two_route"
+    # Keyword arguments for the task's env, as JSON: e.g. '{"max_episode_steps": 100}', or for robosuite tasks
+    # '{"terminate_on_success": false}' (the reference's episodes) or '{"cameras": ["agentview"]}'.
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Exploration method: one of vanilla, maxq, maxq_bcsr, dfexpense, dfexpense_isolated, dfexpense_nobcsr,
     # dfexpense_mean, dfexpense_sample.
     preset: str = "dfexpense"
     exploration: ExplorationOverrides = field(default_factory=ExplorationOverrides)
+    # Finetuning algorithm: 'dsrl' (DSRL-NA noise actor, hyperparameters in agent.*) or 'resfit' (residual actor,
+    # hyperparameters in resfit.*).
+    algo: str = "dsrl"
+    # DSRL-NA hyperparameters (--algo=dsrl).
     agent: DSRLConfig = field(default_factory=DSRLConfig)
+    # ResFiT hyperparameters (--algo=resfit).
+    resfit: ResFiTConfig = field(default_factory=ResFiTConfig)
+    # Demo dataset mixed into ResFiT's batches (resfit.offline_fraction of each batch); the built-in task's demos by
+    # default (recorded when its base is pretrained).
+    demos: DatasetConfig = field(default_factory=DatasetConfig)
     # Fleet size N (envs collecting in parallel).
     n_envs: int = 4
     # Online budget in env steps (summed over the fleet).
@@ -106,6 +127,15 @@ class FinetuneConfig:
     # CPU threads for torch (0: torch's default). The networks are small, so one thread is faster than two:
     # intra-op parallelism costs more than it saves on kernels this size.
     torch_threads: int = 1
+    # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
+    # --rerun.mode=spawn|connect|save (default off), see docs/rerun.md.
+    rerun: RerunConfig = field(default_factory=RerunConfig)
+    # Push the finetuned policy folder to the Hugging Face Hub at the end (create_repo + upload_folder), as repo_id;
+    # the token comes from `hf auth login` or HF_TOKEN and is checked before training starts.
+    push_to_hub: bool = False
+    repo_id: str = ""
+    # Create the Hub repository as private.
+    private: bool = False
 
     def resolved_exploration(self) -> ExplorationConfig:
         if self.preset not in PRESETS:
@@ -123,17 +153,34 @@ class FinetuneConfig:
             exploration = self.resolved_exploration()  # ExplorationConfig validates itself
         except ValueError as err:
             raise ConfigError(str(err)) from err
-        if exploration.scored and self.agent.ensemble_size < 2:
-            raise ConfigError(f"preset {self.preset!r} scores candidates with the ensemble: agent.ensemble_size must be >= 2")
+        if self.algo not in ALGOS:
+            raise ConfigError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        if exploration.scored and self.algo_config().ensemble_size < 2:
+            raise ConfigError(f"preset {self.preset!r} scores candidates with the ensemble: "
+                              f"{'agent' if self.algo == 'dsrl' else 'resfit'}.ensemble_size must be >= 2")
+        if self.algo == "resfit" and (problems := self.resfit.validate()):
+            raise ConfigError("resfit: " + "; ".join(problems))
+        if self.uses_demos() and self.demos.root == BUILTIN_DATASET_ROOT and self.task != "two_route":
+            raise ConfigError(f"--algo=resfit mixes demos into its batches: pass --demos.root=<the {self.task} demo "
+                              "LeRobotDataset> (and --demos.repo_id), or --resfit.offline_fraction=0 for online only")
+        if self.push_to_hub and not self.repo_id:
+            raise ConfigError("--push_to_hub=true needs --repo_id=<user or org>/<name>")
         for name in ("n_envs", "total_env_steps", "eval_every", "eval_episodes", "eval_n_envs"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.agent.gradient_steps < 0 or self.agent.noise_critic_steps < 0:
-            raise ConfigError("agent.gradient_steps and agent.noise_critic_steps must be >= 0")
+        if self.agent.gradient_steps < 0 or self.agent.noise_critic_steps < 0 or self.resfit.gradient_steps < 0:
+            raise ConfigError("agent.gradient_steps, agent.noise_critic_steps and resfit.gradient_steps must be >= 0")
         return exploration
 
+    def algo_config(self) -> DSRLConfig | ResFiTConfig:
+        return self.agent if self.algo == "dsrl" else self.resfit
+
+    def uses_demos(self) -> bool:
+        return self.algo == "resfit" and self.resfit.offline_fraction > 0
+
     def run_dir(self) -> Path:
-        return Path(self.output_dir or f"outputs/finetune/{self.task}_{self.preset}_s{self.seed}")
+        algo = "" if self.algo == "dsrl" else f"{self.algo}_"
+        return Path(self.output_dir or f"outputs/finetune/{self.task}_{algo}{self.preset}_s{self.seed}")
 
 
 def ensure_builtin_base(cfg: FinetuneConfig) -> None:
@@ -154,7 +201,8 @@ class MetricsLog:
 
     COLUMNS = ("env_steps", "wall_s", "eval_success_rate", "eval_success_lo", "eval_success_hi", "eval_return",
                "train_success_rate", "q_action_loss", "q_noise_loss", "actor_loss", "temperature", "entropy",
-               "q_mean", "q_std_heads", "bcsr_win_rate", "chosen_index_mean", "updates")
+               "q_mean", "q_std_heads", "residual_abs", "bcsr_win_rate", "chosen_index_mean", "env_faults", "eval_env_faults",
+               "updates")
 
     def __init__(self, directory: Path):
         self.jsonl = (directory / "metrics.jsonl").open("w")
@@ -175,20 +223,40 @@ class MetricsLog:
         self.csv_file.close()
 
 
-def evaluate_policy(policy, task: str, episodes: int, n_envs: int, seed: int) -> dict:
-    from lerobot_dfx.envs import make_vector_env
+def evaluate_policy(policy, venv, episodes: int, seed: int) -> dict:
+    """Exploration off: the finetuned policy as it would be deployed, on a vector env kept across evaluations."""
     from lerobot_dfx.rollout import run_episodes, summarize
 
-    venv = make_vector_env(task, n_envs)
-    try:
-        results = run_episodes(policy, venv, episodes, seed=seed, obs_keys=tuple(policy.base.observation_keys))
-    finally:
-        venv.close()
-    return summarize(results)
+    return summarize(run_episodes(policy, venv, episodes, seed=seed, obs_keys=tuple(policy.base.observation_keys)))
+
+
+def load_demo_replay(cfg: FinetuneConfig, base):
+    """The demo dataset as n-step rows for ResFiT's offline half of each batch."""
+    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.offline import demo_replay
+
+    replay = demo_replay(load_dataset(cfg.demos.repo_id, cfg.demos.root), base, cfg.resfit.n_step, cfg.resfit.gamma)
+    log.info("offline demo rows: %d (%s)", len(replay), cfg.demos.root)
+    return replay
+
+
+def sample_batch(online: ReplayBuffer, offline: ReplayBuffer | None, algo_cfg, generator) -> dict:
+    """A training batch: all online, or offline_fraction of it from the demo rows (ResFiT's mixing)."""
+    size = algo_cfg.batch_size
+    if offline is None:
+        return online.sample(size, generator)
+    n_off = round(size * algo_cfg.offline_fraction)
+    on, off = online.sample(size - n_off, generator), offline.sample(n_off, generator)
+    return {k: torch.cat([on[k], off[k]]) for k in on}
 
 
 def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     exploration = cfg.validate()
+    if cfg.push_to_hub:  # fail now, not after training, when there is no token
+        from lerobot_dfx.hub import resolve_token
+
+        resolve_token()
+    cfg.rerun.validate()
     out = cfg.run_dir()
     if out.exists() and any(out.iterdir()):
         if not cfg.overwrite:
@@ -200,25 +268,35 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     seed_everything(cfg.seed)
 
     from lerobot_dfx.base import FrozenBase
-    from lerobot_dfx.envs import make_vector_env
-    from lerobot_dfx.finetuned import FinetunedPolicy, agent_dims, save_finetuned
+    from lerobot_dfx.envs import get_task, make_vector_env
+    from lerobot_dfx.finetuned import FinetunedPolicy, agent_dims, make_agent, save_finetuned
 
     base = FrozenBase.from_pretrained(cfg.base.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device,
                                       revision=cfg.base.revision)
-    venv = make_vector_env(cfg.task, cfg.n_envs)
+    venv = make_vector_env(cfg.task, cfg.n_envs, **cfg.env_kwargs)
+    # Made once: heavy envs (robosuite) cost seconds to create in every subprocess.
+    eval_venv = make_vector_env(cfg.task, cfg.eval_n_envs, **cfg.env_kwargs)
     base.check_compatible(*env_feature_shapes(venv))
     dims = agent_dims(base)
-    agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg.agent)
+    agent = make_agent(cfg.algo, dims, cfg.algo_config())
+    algo_cfg = cfg.algo_config()
     buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
                           dims["chunk_dim"])
+    # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
+    nstep = NStepAccumulator(cfg.resfit.n_step if cfg.algo == "resfit" else 1, algo_cfg.gamma, cfg.n_envs)
+    offline = load_demo_replay(cfg, base) if cfg.uses_demos() else None
     collector = FleetCollector(venv, base, agent, exploration, seed=cfg.seed)
     collector.reset()
-    policy = FinetunedPolicy(base, agent)
+    stream = RerunStream(cfg.rerun, run_dir=out, task=cfg.task, env_kwargs=cfg.env_kwargs, n_agents=cfg.n_envs,
+                         cameras=tuple(cfg.env_kwargs.get("cameras", ())), recording_name=out.name)
+    attach_collector(stream, collector)
+    policy = FinetunedPolicy(base, agent, seed=cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed + 1)
 
     out.mkdir(parents=True, exist_ok=True)
     run_config = {**asdict(cfg), "base": base_reference(cfg.base.path, cfg.base.revision),
-                  "exploration_resolved": asdict(exploration), "num_inference_steps": base.num_inference_steps}
+                  "exploration_resolved": asdict(exploration), "num_inference_steps": base.num_inference_steps,
+                  "offline_rows": len(offline) if offline is not None else 0}
     (out / "run_config.json").write_text(json.dumps(run_config, indent=2))
     metrics = MetricsLog(out)
     t0, updates, owed_updates, last = time.time(), 0, 0.0, {}
@@ -230,12 +308,13 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
             steps = collector.stats.env_steps
             if steps >= next_eval or steps >= cfg.total_env_steps:
                 agent.eval()
-                ev = evaluate_policy(policy, cfg.task, cfg.eval_episodes, cfg.eval_n_envs, seed=10_000 + cfg.seed)
+                ev = evaluate_policy(policy, eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed)
                 agent.train()
                 row = {"env_steps": steps, "wall_s": round(time.time() - t0, 1), "eval_success_rate": ev["success_rate"],
                        "eval_success_lo": ev["success_ci95"][0], "eval_success_hi": ev["success_ci95"][1],
-                       "eval_return": ev["return_mean"], **collector.stats.snapshot(), **last, "updates": updates}
+                       "eval_return": ev["return_mean"], "eval_env_faults": ev["env_faults"], **collector.stats.snapshot(), **last, "updates": updates}
                 metrics.write(row)
+                stream.log_scalars(row)
                 bar.set_postfix(eval_success=f"{ev['success_rate']:.2f}")
                 log.info("env steps %d: eval success %.3f", steps, ev["success_rate"])
                 next_eval += cfg.eval_every
@@ -245,21 +324,33 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
             bar.update(cfg.n_envs)
             if rows is None:
                 continue
-            buffer.add(**rows)
+            decisions = len(rows["reward"])
+            rows = nstep.add(rows)
+            if rows is not None:
+                buffer.add(**rows)
             if len(buffer) >= cfg.learning_starts:
-                owed_updates += cfg.agent.gradient_steps * len(rows["reward"]) / cfg.n_envs
+                owed_updates += algo_cfg.gradient_steps * decisions / cfg.n_envs
                 while owed_updates >= 1:
-                    last = agent.update(buffer.sample(cfg.agent.batch_size, generator), base, generator)
+                    last = agent.update(sample_batch(buffer, offline, algo_cfg, generator), base, generator)
                     updates += 1
                     owed_updates -= 1
     finally:
         bar.close()
         metrics.close()
+        stream.close()
         venv.close()
+        eval_venv.close()
     save_finetuned(out, agent, run_config, dims)
     final = metrics.rows[-1]
     summary = {"output_dir": str(out), "final_eval_success_rate": final["eval_success_rate"],
-               "initial_eval_success_rate": metrics.rows[0]["eval_success_rate"], "env_steps": final["env_steps"],
-               "updates": updates, "wall_s": round(time.time() - t0, 1), "preset": cfg.preset}
+               "initial_eval_success_rate": metrics.rows[0]["eval_success_rate"],
+               "final_eval_return": final["eval_return"], "initial_eval_return": metrics.rows[0]["eval_return"],
+               "metric": get_task(cfg.task).metric, "env_steps": final["env_steps"],
+               "updates": updates, "wall_s": round(time.time() - t0, 1), "preset": cfg.preset, "algo": cfg.algo}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if cfg.push_to_hub:
+        from lerobot_dfx.finetuned import push_to_finetuned
+
+        summary["hub_url"] = push_to_finetuned(out, cfg.repo_id, private=cfg.private)
+        log.info("pushed %s to %s", out, summary["hub_url"])
     return summary

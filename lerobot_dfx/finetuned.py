@@ -1,37 +1,62 @@
-"""A finetuned DSRL policy: the frozen base steered by the noise actor (exploration off), saved and reloaded.
+"""A finetuned policy: the frozen base steered by the DSRL noise actor or corrected by the ResFiT residual actor
+(exploration off), saved and reloaded.
 
-Folder layout: `finetune_config.json` (the run's config, including the base's path or hub id and revision, and the
-network dimensions), `agent.safetensors` (actor, action and noise critics, target critic, temperature).
+Folder layout (a LeRobot policy folder of type `dfx_finetuned`, see docs/sharing.md):
+
+    config.json                  DfxFinetunedConfig: algo + hyperparameters, dims, base reference, features
+    model.safetensors            the agent: actor, critics, target critic(s), temperature
+    policy_preprocessor*.json / policy_postprocessor*.json (+ .safetensors)   the base's processors
+    base/                        a copy of the frozen base's LeRobot folder (config, weights, processors)
+    README.md, learning_curve.png   the model card (from the run's metrics.jsonl)
+
+Folders written before this layout (`finetune_config.json` + `agent.safetensors`, the base referenced by path or
+hub id) still load. Only JSON and safetensors are ever read.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
+from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
 from lerobot_dfx.base import FrozenBase
 from lerobot_dfx.errors import CheckpointError
+from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedConfig, DfxFinetunedPolicy, make_agent
+from lerobot_dfx.policies.dfx_finetuned.configuration_dfx_finetuned import EMBEDDED_BASE
 
+log = logging.getLogger(__name__)
+
+# The legacy layout (still loaded).
 CONFIG_NAME = "finetune_config.json"
 WEIGHTS_NAME = "agent.safetensors"
+POLICY_TYPE = "dfx_finetuned"
+CARD_NAME = "README.md"
+CURVE_NAME = "learning_curve.png"
+
+__all__ = ["FinetunedPolicy", "agent_dims", "is_finetuned_dir", "load_finetuned", "load_finetuned_policy",
+           "make_agent", "push_to_finetuned", "save_finetuned", "write_model_card"]
 
 
 class FinetunedPolicy:
-    """actor -> base with the actor's deterministic noise w = b tanh(mu(s)): what evaluation runs."""
+    """What evaluation runs: DSRL's base fed the actor's deterministic noise w = b tanh(mu(s)), or ResFiT's base
+    sample plus the residual, without exploration noise."""
 
-    def __init__(self, base: FrozenBase, agent: DSRLNAAgent):
+    def __init__(self, base: FrozenBase, agent, seed: int = 0):
         self.base, self.agent = base, agent
         self.n_obs_steps = base.n_obs_steps
+        self.generator = torch.Generator().manual_seed(seed)  # ResFiT samples the base's noise at eval
 
     @torch.no_grad()
     def act(self, observation) -> np.ndarray:
         s = self.base.condition(observation)
-        chunk = self.base.sample_conditioned(s, self.agent.deterministic_noise(s))
+        chunk = self.agent.policy_chunk(s, self.base, generator=self.generator)
         return self.base.to_env_action(chunk).cpu().numpy()
 
 
@@ -41,24 +66,232 @@ def agent_dims(base: FrozenBase) -> dict:
     return {"obs_dim": obs_dim, "noise_shape": list(base.noise_shape), "chunk_dim": base.n_action_steps * base.action_dim}
 
 
-def save_finetuned(directory: str | Path, agent: DSRLNAAgent, run_config: dict, dims: dict) -> Path:
+# ---- saving ------------------------------------------------------------------------------------------------------
+def _base_config(base_dir: Path):
+    import lerobot_dfx.policies.flow  # noqa: F401  (registers dfx_flow)
+    from lerobot.configs import PreTrainedConfig
+
+    try:
+        return PreTrainedConfig.from_pretrained(base_dir)
+    except Exception as err:
+        raise CheckpointError(f"{base_dir / 'config.json'} could not be read as a LeRobot policy config: {err}") from err
+
+
+def finetuned_config(agent, run_config: dict, dims: dict, base_dir: Path) -> DfxFinetunedConfig:
+    """The dfx_finetuned config of a run: the base's shapes and features, the agent's hyperparameters."""
+    bc = _base_config(base_dir)
+    algo = run_config.get("algo", "dsrl")
+    base_ref = run_config.get("base", {})
+    return DfxFinetunedConfig(
+        n_obs_steps=bc.n_obs_steps, n_action_steps=bc.n_action_steps, horizon=bc.horizon,
+        input_features=dict(bc.input_features), output_features=dict(bc.output_features),
+        normalization_mapping=dict(bc.normalization_mapping),
+        base_path=EMBEDDED_BASE, base_source=str(base_ref.get("path", "")),
+        base_source_revision=base_ref.get("revision"), base_type=bc.type,
+        num_inference_steps=run_config.get("num_inference_steps"), algo=algo,
+        dsrl=agent.cfg if algo == "dsrl" else DSRLConfig(),
+        resfit=agent.cfg if algo == "resfit" else ResFiTConfig(),
+        obs_dim=int(dims["obs_dim"]), noise_shape=[int(x) for x in dims["noise_shape"]], chunk_dim=int(dims["chunk_dim"]),
+        task=str(run_config.get("task", "")), seed=int(run_config.get("seed", 0)),
+        device=run_config.get("device", "cpu"), license="apache-2.0",
+        tags=["lerobot-dfx", algo, str(run_config.get("task", ""))],
+    )
+
+
+def save_finetuned(directory: str | Path, agent: DSRLNAAgent | ResFiTAgent, run_config: dict, dims: dict) -> Path:
+    """Write the finetuned policy into `directory` (a run folder): config.json, model.safetensors, the base's
+    processors, a copy of the base in base/, and the model card (README.md + learning_curve.png) from the folder's
+    metrics.jsonl when there is one."""
+    from lerobot_dfx.base import resolve_pretrained
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous().cpu() for k, v in agent.state_dict().items()}
-    tmp = directory / (WEIGHTS_NAME + ".tmp")
-    save_file(tensors, str(tmp))
-    tmp.replace(directory / WEIGHTS_NAME)
-    (directory / CONFIG_NAME).write_text(json.dumps({**run_config, "dims": dims}, indent=2))
+    base_ref = run_config["base"]
+    base_dir = resolve_pretrained(base_ref["path"], base_ref.get("revision"))
+    config = finetuned_config(agent, run_config, dims, base_dir)
+    policy = DfxFinetunedPolicy(config, agent=agent, base_dir=base_dir)
+    policy.save_pretrained(directory)
+    write_model_card(directory, config, run_config)
     return directory
 
 
-def is_finetuned_dir(path: str | Path) -> bool:
-    return (Path(path) / CONFIG_NAME).is_file()
+# ---- the model card ----------------------------------------------------------------------------------------------
+def _read_metrics(directory: Path) -> list[dict]:
+    path = directory / "metrics.jsonl"
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return [r for r in rows if "eval_success_rate" in r]
 
 
-def load_finetuned(directory: str | Path, device: str = "cpu", num_inference_steps: int | None = None) -> FinetunedPolicy:
-    directory = Path(directory)
+def _task_metric(task: str) -> str:
     try:
+        from lerobot_dfx.envs import get_task
+
+        return get_task(task).metric
+    except Exception:
+        return "success"
+
+
+def plot_learning_curve(rows: list[dict], path: Path, metric: str = "success", title: str = "") -> Path | None:
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    x = [r["env_steps"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=100)
+    if metric == "return":
+        ax.plot(x, [r.get("eval_return", float("nan")) for r in rows], marker="o")
+        ax.set_ylabel("eval return")
+    else:
+        ax.plot(x, [r["eval_success_rate"] for r in rows], marker="o")
+        if all("eval_success_lo" in r for r in rows):
+            ax.fill_between(x, [r["eval_success_lo"] for r in rows], [r["eval_success_hi"] for r in rows], alpha=0.25,
+                            label="95% Wilson interval")
+            ax.legend(loc="lower right")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("eval success rate")
+    ax.set_xlabel("env steps")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_config: dict | None = None) -> Path:
+    """README.md (Hub model card) and learning_curve.png for a finetuned folder."""
+    from dataclasses import asdict
+
+    directory = Path(directory)
+    run_config = run_config or {}
+    rows = _read_metrics(directory)
+    metric = _task_metric(config.task)
+    method = {"dsrl": "DSRL-NA (SAC over the frozen base's initial noise)",
+              "resfit": "ResFiT (off-policy residual actor on the frozen base's action chunk)"}[config.algo]
+    preset = run_config.get("preset")
+    title = f"{config.task}: {config.algo}" + (f" / {preset}" if preset else "")
+    curve = plot_learning_curve(rows, directory / CURVE_NAME, metric, title)
+    from lerobot_dfx.base import _HUB_ID
+
+    base_is_hub = bool(config.base_source) and not Path(config.base_source).is_absolute() and bool(
+        _HUB_ID.fullmatch(config.base_source)) and not Path(config.base_source).exists()
+    front = ["---", "library_name: lerobot", "pipeline_tag: robotics", "license: apache-2.0", "tags:"]
+    front += [f"- {t}" for t in ("lerobot", "robotics", "dfx_finetuned", "lerobot-dfx", config.algo, config.task) if t]
+    if base_is_hub:
+        front.append(f"base_model: {config.base_source}")
+    front.append("---")
+    lines = front + ["", f"# {config.task or 'policy'}: {config.base_type} policy finetuned with {config.algo.upper()}", ""]
+    lines += [
+        f"A frozen LeRobot `{config.base_type}` policy with a {method}, trained online by "
+        "`lerobot-dfx finetune`. Exploration is off when it acts.", "",
+        "| | |", "|---|---|",
+        f"| task | `{config.task}` |",
+        f"| method | {method}" + (f", exploration preset `{preset}`" if preset else "") + " |",
+        f"| base | `{config.base_source if base_is_hub else Path(config.base_source or config.base_path).name}`"
+        + (f" (revision `{config.base_source_revision}`)" if config.base_source_revision else "")
+        + "; a copy is in `base/` |",
+        f"| inference steps of the base | {config.num_inference_steps} |",
+        f"| seed | {config.seed} |",
+    ]
+    if rows:
+        first, last = rows[0], rows[-1]
+        episodes = run_config.get("eval_episodes", "?")
+        lines += [f"| online env steps | {last['env_steps']} |", "", "## Evaluation", ""]
+        if metric == "return":
+            lines.append(f"Final eval return **{last.get('eval_return', float('nan')):.2f}** over {episodes} episodes "
+                         f"(initial {first.get('eval_return', float('nan')):.2f}).")
+        else:
+            lo, hi = last.get("eval_success_lo"), last.get("eval_success_hi")
+            ci = f" (95% Wilson interval {lo:.3f}-{hi:.3f})" if lo is not None and hi is not None else ""
+            lines.append(f"Final eval success rate **{last['eval_success_rate']:.3f}**{ci} over {episodes} episodes "
+                         f"after {last['env_steps']} env steps (before finetuning: {first['eval_success_rate']:.3f}).")
+        lines += ["", "| env steps | success rate | 95% interval | return |", "|---:|---:|---:|---:|"]
+        for r in rows:
+            interval = (f"{r['eval_success_lo']:.3f}-{r['eval_success_hi']:.3f}" if "eval_success_lo" in r else "")
+            lines.append(f"| {r['env_steps']} | {r['eval_success_rate']:.3f} | {interval} | "
+                         f"{r.get('eval_return', float('nan')):.3f} |")
+    if curve is not None:
+        lines += ["", "## Learning curve", "", f"![learning curve]({CURVE_NAME})"]
+    hyper = {config.algo: asdict(config.algo_config)}
+    if run_config.get("exploration_resolved"):
+        hyper["exploration"] = run_config["exploration_resolved"]
+    for key in ("n_envs", "total_env_steps", "learning_starts", "eval_every", "eval_episodes"):
+        if key in run_config:
+            hyper.setdefault("run", {})[key] = run_config[key]
+    lines += ["", "## Hyperparameters", "", "```json", json.dumps(hyper, indent=2), "```", "", "## Usage", "",
+              "Needs `lerobot-dfx` installed (it provides the `dfx_finetuned` policy type to LeRobot).", "", "```bash",
+              "lerobot-eval --policy.path=<this repo or folder> --env.type=<env> --eval.n_episodes=50",
+              f"lerobot-dfx eval --policy.path=<this folder> --task={config.task or '<task>'}", "```", "", "```python",
+              "from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedPolicy, load_dfx_finetuned_processors",
+              "policy = DfxFinetunedPolicy.from_pretrained('<this repo or folder>')",
+              "pre, post = load_dfx_finetuned_processors('<the same folder>')",
+              "```", ""]
+    path = directory / CARD_NAME
+    path.write_text("\n".join(lines))
+    return path
+
+
+# ---- loading -----------------------------------------------------------------------------------------------------
+def _policy_type(config_file: Path) -> str | None:
+    try:
+        return json.loads(config_file.read_text()).get("type")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+
+
+def is_finetuned_dir(path: str | os.PathLike) -> bool:
+    """A `lerobot-dfx finetune` folder (this layout or the legacy one), or a Hub id of one (cache/online)."""
+    p = Path(path).expanduser()
+    if p.is_dir():
+        return (p / CONFIG_NAME).is_file() or _policy_type(p / "config.json") == POLICY_TYPE
+    from lerobot_dfx.base import _HUB_ID
+
+    if not _HUB_ID.fullmatch(str(path)) or str(path).startswith("."):
+        return False
+    try:
+        from huggingface_hub import hf_hub_download
+
+        return _policy_type(Path(hf_hub_download(repo_id=str(path), filename="config.json"))) == POLICY_TYPE
+    except Exception:  # offline, not found, no access: not a finetuned repo as far as we can tell
+        return False
+
+
+def load_finetuned_policy(path: str | os.PathLike, device: str = "cpu", num_inference_steps: int | None = None,
+                          revision: str | None = None) -> DfxFinetunedPolicy:
+    """The LeRobot policy (dfx_finetuned layout) from a folder or Hub id."""
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_dfx.policies.dfx_finetuned.modeling_dfx_finetuned import resolve_folder
+
+    folder = resolve_folder(path, revision)
+    try:
+        config = PreTrainedConfig.from_pretrained(folder)
+    except Exception as err:
+        raise CheckpointError(f"{folder / 'config.json'} could not be decoded as a dfx_finetuned config: {err}") from err
+    config.device = device
+    if num_inference_steps is not None:
+        config.num_inference_steps = num_inference_steps
+    return DfxFinetunedPolicy.from_pretrained(folder, config=config)
+
+
+def load_finetuned(directory: str | Path, device: str = "cpu", num_inference_steps: int | None = None,
+                   seed: int = 0, revision: str | None = None) -> FinetunedPolicy:
+    directory = Path(directory)
+    if not (directory / CONFIG_NAME).is_file():
+        policy = load_finetuned_policy(directory, device=device, num_inference_steps=num_inference_steps,
+                                       revision=revision)
+        return FinetunedPolicy(policy.base, policy.agent.eval(), seed=seed)
+    try:  # the legacy layout
         cfg = json.loads((directory / CONFIG_NAME).read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise CheckpointError(f"{directory / CONFIG_NAME} could not be read ({err})") from err
@@ -66,10 +299,18 @@ def load_finetuned(directory: str | Path, device: str = "cpu", num_inference_ste
     steps = num_inference_steps if num_inference_steps is not None else cfg.get("num_inference_steps")
     base = FrozenBase.from_pretrained(base_ref["path"], num_inference_steps=steps, device=device,
                                       revision=base_ref.get("revision"))
-    dims = cfg["dims"]
-    agent = DSRLNAAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], DSRLConfig(**cfg["agent"]))
+    algo = cfg.get("algo", "dsrl")
+    algo_cfg = DSRLConfig(**cfg["agent"]) if algo == "dsrl" else ResFiTConfig(**cfg["resfit"])
+    agent = make_agent(algo, cfg["dims"], algo_cfg)
     try:
         agent.load_state_dict(load_file(str(directory / WEIGHTS_NAME)))
     except Exception as err:
         raise CheckpointError(f"{directory / WEIGHTS_NAME} could not be loaded ({type(err).__name__}: {err})") from err
-    return FinetunedPolicy(base, agent.eval())
+    return FinetunedPolicy(base, agent.eval(), seed=seed)
+
+
+def push_to_finetuned(folder: str | Path, repo_id: str, private: bool = False, **kwargs) -> str:
+    """Push a finetuned folder to the Hub (see `lerobot_dfx.hub.push_folder`); returns the repo URL."""
+    from lerobot_dfx.hub import push_folder
+
+    return push_folder(folder, repo_id, private=private, **kwargs)

@@ -56,6 +56,7 @@ class EpisodeResult:
     success: bool
     episode_return: float
     length: int
+    env_fault: bool = False  # the episode was ended by an env fault (envs/faults.py), not by the task
 
 
 def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_keys: tuple[str, ...]) -> list[EpisodeResult]:
@@ -83,7 +84,8 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
         for i in np.flatnonzero(ended):
             if finished[i] < quota[i]:
                 success = bool(final_info_value(info, "is_success", i, default=terminated[i]))
-                results.append(EpisodeResult(int(i), success, float(returns[i]), int(lengths[i])))
+                fault = bool(final_info_value(info, "env_fault", i, default=False))
+                results.append(EpisodeResult(int(i), success, float(returns[i]), int(lengths[i]), fault))
                 finished[i] += 1
             returns[i], lengths[i], queues[i] = 0.0, 0, []
         history.push(obs, episode_start=ended)
@@ -101,4 +103,5 @@ def summarize(results: list[EpisodeResult]) -> dict:
         "return_mean": float(returns.mean()) if len(results) else 0.0,
         "return_std": float(returns.std()) if len(results) else 0.0,
         "length_mean": float(np.mean([r.length for r in results])) if results else 0.0,
+        "env_faults": sum(r.env_fault for r in results),
     }

@@ -58,3 +58,55 @@ def tiny_base(tiny_base_dir):
 def random_history(base, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     return {k: torch.randn(batch, base.n_obs_steps, *base.feature_shapes()[k], generator=g) for k in base.observation_keys}
+
+
+def untrained_base(task: str, out: Path, stats_steps: int = 48, seed: int = 0, **env_kwargs) -> Path:
+    """A tiny, untrained diffusion base shaped for `task` (cameras included), saved as a LeRobot policy folder.
+
+    Normalization statistics come from `stats_steps` random-action steps of the env, so the processors are the
+    real LeRobot ones; the weights are the initialisation. For smoke runs of finetune/eval on every task.
+    """
+    import numpy as np
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+    from lerobot.processor import make_default_pre_post_processors
+
+    from lerobot_dfx.envs import make_env
+    from lerobot_dfx.pretrain import ModelConfig, PretrainConfig, build_policy_config
+
+    env = make_env(task, **env_kwargs)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    samples = {k: [v] for k, v in obs.items()}
+    samples["action"] = []
+    for _ in range(stats_steps):
+        action = env.action_space.sample()
+        obs, _, terminated, truncated, _ = env.step(action)
+        samples["action"].append(action)
+        for k, v in obs.items():
+            samples[k].append(v)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    features, stats = {}, {}
+    for key, values in samples.items():
+        x = np.stack(values).astype(np.float32)
+        image = key.startswith("observation.image")
+        # Images get per-channel statistics of shape (3, 1, 1), as LeRobotDataset computes them.
+        reduce = (lambda f: f(x, axis=(0, 2, 3))[:, None, None]) if image else (lambda f: f(x, axis=0))
+        stats[key] = {"mean": reduce(np.mean), "std": reduce(np.std) + 1e-3, "min": reduce(np.min),
+                      "max": reduce(np.max) + 1e-3}
+        features[key] = {"dtype": "image" if image else "float32", "shape": x.shape[1:],
+                         "names": ["channels", "height", "width"] if image else None}
+    cfg = PretrainConfig(model=ModelConfig(**TINY_MODEL))
+    policy_cfg = build_policy_config(cfg, features)
+    if policy_cfg.image_features:
+        h, w = next(iter(policy_cfg.image_features.values())).shape[1:]
+        policy_cfg.crop_shape = (min(84, h), min(84, w))
+    torch.manual_seed(seed)
+    policy = DiffusionPolicy(policy_cfg)
+    pre, post = make_default_pre_post_processors(policy_cfg, dataset_stats=stats)
+    out.mkdir(parents=True, exist_ok=True)
+    policy.save_pretrained(out)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out

@@ -134,7 +134,7 @@ def test_buffer_is_circular_and_validates_rows():
         return {"obs": torch.full((n, 2), float(start)), "noise": torch.zeros(n, 3), "chunk": torch.zeros(n, 4),
                 "reward": torch.arange(start, start + n, dtype=torch.float32), "next_obs": torch.zeros(n, 2),
                 "terminal": torch.zeros(n, dtype=torch.bool), "truncated": torch.ones(n, dtype=torch.bool),
-                "executed": torch.full((n,), 4)}
+                "executed": torch.full((n,), 4), "nsteps": torch.ones(n, dtype=torch.long)}
     buf.add(**rows(3, 0))
     buf.add(**rows(4, 3))
     assert len(buf) == 5 and sorted(buf.data["reward"].tolist()) == [2.0, 3.0, 4.0, 5.0, 6.0]

@@ -18,7 +18,7 @@ KINDS = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "
 
 
 def config_class(path: Path):
-    if path.parent.name == "dsrl":
+    if path.parent.name in ("dsrl", "resfit"):
         return FinetuneConfig
     kind = next((k for k in KINDS if path.stem.startswith(k)), None)
     assert kind is not None, f"{path.name} does not name a command (demos*, pretrain*, eval*, finetune*)"
@@ -53,3 +53,17 @@ def test_paper_configs_hold_the_papers_hyperparameters(name):
 def test_builtin_finetune_config_equals_the_defaults():
     from_file = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "builtin" / "finetune.yaml"), args=[])
     assert from_file == FinetuneConfig()
+
+
+def test_builtin_resfit_config_equals_the_resfit_defaults():
+    from_file = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "resfit" / "builtin.yaml"), args=[])
+    assert from_file == FinetuneConfig(algo="resfit")
+
+
+@pytest.mark.parametrize("task", ["two_arm_lift", "two_arm_handover", "two_arm_transport"])
+def test_bimanual_resfit_configs_hold_the_references_values(task):
+    cfg = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "resfit" / f"{task}.yaml"), args=[])
+    r = cfg.resfit
+    assert cfg.algo == "resfit" and cfg.task == task and r.action_scale == 0.2 and r.ensemble_size == 10
+    assert (r.critic_lr, r.n_step, r.gamma, r.gradient_steps, r.offline_fraction, r.grad_clip) == (1e-4, 3, 0.99, 4, 0.5, 1.0)
+    assert 1e-6 <= r.actor_lr <= 5e-6 and r.exploration_std == 0.05 and r.target_noise_clip == 0.3

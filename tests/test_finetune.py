@@ -23,14 +23,15 @@ def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):
 def test_finetune_runs_end_to_end_and_eval_loads_its_checkpoint(tiny_base_dir, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(tiny_args(tiny_base_dir, out)) == 0
-    for name in ("agent.safetensors", "finetune_config.json", "metrics.csv", "metrics.jsonl", "summary.json"):
+    for name in ("config.json", "model.safetensors", "base/model.safetensors", "policy_preprocessor.json", "README.md",
+                 "learning_curve.png", "metrics.csv", "metrics.jsonl", "summary.json"):
         assert (out / name).is_file(), name
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == [0, 80, 160]
     assert rows[-1]["updates"] > 0 and "q_action_loss" in rows[-1] and "bcsr_win_rate" in rows[-1]
     assert list(csv.DictReader((out / "metrics.csv").open()))[-1]["env_steps"] == "160"
-    config = json.loads((out / "finetune_config.json").read_text())
-    assert config["base"]["path"] == str(tiny_base_dir.resolve())
+    config = json.loads((out / "config.json").read_text())
+    assert config["type"] == "dfx_finetuned" and config["base_source"] == str(tiny_base_dir.resolve())
     assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
     assert "eval success" in capsys.readouterr().out

@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
+from lerobot_dfx.exploration import CandidateSpec, propose_noises
 from lerobot_dfx.networks import EnsembleMLP, mlp
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -132,6 +133,18 @@ class DSRLNAAgent(nn.Module):
     @torch.no_grad()
     def deterministic_noise(self, s: Tensor) -> Tensor:
         return self.actor.deterministic(s).reshape(s.shape[0], *self.noise_shape)
+
+    @torch.no_grad()
+    def propose_candidates(self, s: Tensor, spec: CandidateSpec, base, generator: torch.Generator | None = None):
+        """M candidates per agent: p BC-SR noises N(0, I) then M - p actor samples, all through the base in one
+        batched call. Returns noises [n, M, H, A] and chunks [n, M, n_act, A]."""
+        noises = propose_noises(self.sample_noise(s, spec.m - spec.p, generator=generator), spec, generator=generator)
+        return noises, base.sample_conditioned(s, noises)
+
+    @torch.no_grad()
+    def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None) -> Tensor:
+        """Exploration off: the base steered by the actor's deterministic noise w = b tanh(mu(s)). [B, n_act, A]."""
+        return base.sample_conditioned(s, self.deterministic_noise(s))
 
     # ---- learning --------------------------------------------------------------------------------------------
     @torch.no_grad()
