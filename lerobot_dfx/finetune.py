@@ -312,7 +312,8 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
                 agent.train()
                 row = {"env_steps": steps, "wall_s": round(time.time() - t0, 1), "eval_success_rate": ev["success_rate"],
                        "eval_success_lo": ev["success_ci95"][0], "eval_success_hi": ev["success_ci95"][1],
-                       "eval_return": ev["return_mean"], "eval_env_faults": ev["env_faults"], **collector.stats.snapshot(), **last, "updates": updates}
+                       "eval_return": ev["return_mean"], "eval_env_faults": ev["env_faults"],
+                       **collector.stats.snapshot(), **last, "updates": updates}
                 metrics.write(row)
                 stream.log_scalars(row)
                 bar.set_postfix(eval_success=f"{ev['success_rate']:.2f}")

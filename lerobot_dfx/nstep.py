@@ -30,6 +30,8 @@ class NStepAccumulator:
 
     def add(self, rows: dict[str, Tensor]) -> dict[str, Tensor] | None:
         """Feed the collector's rows (with their `agent` ids); returns the n-step rows completed by them, or None."""
+        if self.n == 1:  # one-step rows are complete as they come (DSRL): no per-row work on the collection path
+            return rows
         done_rows: list[dict] = []
         for i, agent in enumerate(rows["agent"].tolist()):
             row = {k: v[i] for k, v in rows.items()}
