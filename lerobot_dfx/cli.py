@@ -6,6 +6,8 @@
     lerobot-dfx pretrain [...]
     lerobot-dfx eval     [...]
     lerobot-dfx push     --folder=outputs/finetune/<run> --repo_id=user/name [--private=true]
+    lerobot-dfx sweep    --experiment=configs/experiments/<name>.yaml [--jobs=2]
+    lerobot-dfx report   --runs=outputs/sweeps/<name> --out=docs/results/<name>
 
 `lerobot-dfx <command> --help` lists every field with its meaning.
 """
@@ -76,6 +78,26 @@ def _push(argv):
     print(f"pushed {len(files_to_upload(cfg.folder))} files of {cfg.folder} to {url}")
 
 
+def _sweep(argv):
+    from lerobot_dfx.sweep import SweepConfig, sweep
+
+    cfg = draccus.parse(SweepConfig, args=argv, prog="lerobot-dfx sweep")
+    summary = sweep(cfg)
+    print(json.dumps(summary, indent=2))
+    if summary["failed"]:
+        raise DfxError(f"{len(summary['failed'])} runs failed: {', '.join(summary['failed'])} (logs in "
+                       f"{summary.get('output_dir', '')}/logs); run the sweep again to retry them")
+
+
+def _report(argv):
+    from lerobot_dfx.report import ReportConfig, report
+
+    cfg = draccus.parse(ReportConfig, args=argv, prog="lerobot-dfx report")
+    summary = report(cfg)
+    print(summary["markdown"])
+    print(f"report of {summary['runs']} runs written to {summary['out']}")
+
+
 COMMANDS = {
     "finetune": (_finetune, "DSRL-NA finetuning with DF-ExpEnse exploration (the main job)"),
     "demos": (_demos, "record scripted-expert episodes as a LeRobotDataset"),
@@ -83,6 +105,8 @@ COMMANDS = {
     "pretrain": (_pretrain, "behaviour-clone a diffusion (or flow) policy on a LeRobotDataset"),
     "eval": (_eval, "success rate (95% interval) and return of a policy"),
     "push": (_push, "upload a finetuned policy folder to the Hugging Face Hub"),
+    "sweep": (_sweep, "run a grid of finetune runs from configs/experiments/*.yaml, in parallel, resumable"),
+    "report": (_report, "learning curves (PNG) and tables (Markdown) of finetune runs, over seeds"),
 }
 
 

@@ -28,6 +28,7 @@ from lerobot_dfx.exploration import (
     exploration_terms,
     select_candidates,
 )
+from lerobot_dfx.explorers import INTERESTS
 from lerobot_dfx.rollout import final_info_value
 
 
@@ -45,10 +46,14 @@ class ExplorationConfig:
     # 'argmax' of e, or 'sample' from softmax(e / temperature) (V-GPS-like).
     selection: str = "argmax"
     temperature: float = 1.0
+    # What scores the candidates: 'ensemble' (the critic ensemble: DF-ExpEnse, Max-Q) or one of the baselines that
+    # choose among the same candidates with their own models, 'e3b' or 'plan2explore' (lerobot_dfx.explorers).
+    interest: str = "ensemble"
 
     def __post_init__(self):
         self.spec()  # M >= 1, 0 <= p <= M
-        for name, allowed in (("value", VALUES), ("normalization", NORMALIZATIONS), ("selection", SELECTIONS)):
+        for name, allowed in (("value", VALUES), ("normalization", NORMALIZATIONS), ("selection", SELECTIONS),
+                              ("interest", INTERESTS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"exploration.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.selection == "sample" and self.temperature <= 0:
@@ -98,8 +103,10 @@ class CollectorStats:
 
 
 class FleetCollector:
-    def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0):
+    def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0, explorer=None):
         self.venv, self.base, self.agent, self.cfg = venv, base, agent, exploration
+        # A baseline's models scoring the candidates instead of the ensemble (see lerobot_dfx.explorers), or None.
+        self.explorer = explorer
         self.spec = exploration.spec()
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
@@ -112,6 +119,7 @@ class FleetCollector:
 
     def reset(self) -> None:
         obs, _ = self.venv.reset(seed=self.seed)
+        self.obs = obs  # the fleet's current raw observations (an explorer may encode keys the base does not use)
         self.history.reset(obs)
         n, chunk = self.n, self.base.n_action_steps
         self.obs_feat = self.base.condition(self.history.get())  # [N, C]; rows are overwritten at each decision
@@ -135,7 +143,11 @@ class FleetCollector:
         if cfg.scored:
             s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
             q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)  # one call
-            terms = exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
+            if self.explorer is None:
+                terms = exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
+            else:
+                raw = {k: v[agents] for k, v in self.obs.items()}
+                terms = self.explorer.terms(agents, s, raw, chunks, q, cfg.value, cfg.alpha, cfg.normalization)
             chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
         else:
             chosen = torch.zeros(n, dtype=torch.long)
@@ -196,6 +208,8 @@ class FleetCollector:
                 "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.nstep)
                 "agent": torch.as_tensor(finished),
             }
+            if self.explorer is not None:
+                self.explorer.observe(finished, rows, {k: v[finished] for k, v in next_obs.items()})
         for i in np.flatnonzero(ended):
             self.stats.episodes += 1
             self.stats.successes += bool(final_info_value(info, "is_success", i, default=terminated[i]))
@@ -203,5 +217,8 @@ class FleetCollector:
             self.stats.returns.append(float(self.episode_return[i]))
             self.episode_return[i] = 0.0
         self.step_in_chunk[ended] = chunk_len  # the rest of the chunk is dropped: decide anew
+        if self.explorer is not None and ended.any():
+            self.explorer.end_episodes(np.flatnonzero(ended))
+        self.obs = obs
         self.history.push(obs, episode_start=ended)
         return rows

@@ -64,13 +64,26 @@ def exploration_terms(q: Tensor, alpha: float, value: str = "min", normalization
 
     v = q.amin(dim=-1) if value == "min" else q.mean(dim=-1)
     d = q.std(dim=-1, correction=1)
+    return interest_terms(v, d, alpha, normalization)
+
+
+def interest_terms(v: Tensor, d: Tensor, alpha: float, normalization: str = "fleet",
+                   value_weight: float = 1.0) -> ExplorationTerms:
+    """e = value_weight * v_bar + alpha * d_bar from a value term v [N, C] and an exploration term d [N, C].
+
+    DF-ExpEnse's d is the critic disagreement; the baselines that choose among the same candidates put their own
+    term there (E3B: the elliptical episodic bonus of the predicted next state; Plan2Explore: the disagreement of a
+    dynamics ensemble, with value_weight 0), so every method is normalized and selected the same way.
+    """
+    if normalization not in NORMALIZATIONS:
+        raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
     if normalization == "fleet":
         v_bar, d_bar = _standardize(v, (0, 1)), _standardize(d, (0, 1))
     elif normalization == "agent":
         v_bar, d_bar = _standardize(v, (1,)), _standardize(d, (1,))
     else:
         v_bar, d_bar = v, d
-    e = v_bar + alpha * d_bar
+    e = value_weight * v_bar + alpha * d_bar
     return ExplorationTerms(v=v, d=d, v_bar=v_bar, d_bar=d_bar, e=e)
 
 

@@ -33,6 +33,7 @@ from lerobot_dfx.collector import ExplorationConfig, FleetCollector
 from lerobot_dfx.nstep import NStepAccumulator
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.evaluate import PolicyRef, env_feature_shapes
+from lerobot_dfx.explorers import ExplorerConfig, make_explorer
 from lerobot_dfx.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
 from lerobot_dfx.utils import seed_everything
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector
@@ -52,6 +53,10 @@ PRESETS: dict[str, dict] = {
     "dfexpense_nobcsr": dict(m=3, p=0, alpha=0.5),
     "dfexpense_mean": dict(m=3, p=1, alpha=0.5, value="mean"),
     "dfexpense_sample": dict(m=3, p=1, alpha=0.5, selection="sample", temperature=1.0),
+    # The other exploration baselines, choosing among DF-ExpEnse's candidates (M=3, p=1) with their own models.
+    "e3b_state": dict(m=3, p=1, alpha=0.5, interest="e3b"),
+    "e3b_image": dict(m=3, p=1, alpha=0.5, interest="e3b"),  # needs --explorer.encoder=<a frozen image encoder>
+    "plan2explore": dict(m=3, p=1, interest="plan2explore"),
 }
 
 
@@ -73,6 +78,8 @@ class ExplorationOverrides:
     selection: str | None = None
     # Softmax temperature of 'sample'.
     temperature: float | None = None
+    # 'ensemble' (critic ensemble), 'e3b' or 'plan2explore'.
+    interest: str | None = None
 
 
 @dataclass
@@ -85,9 +92,11 @@ class FinetuneConfig:
     # '{"terminate_on_success": false}' (the reference's episodes) or '{"cameras": ["agentview"]}'.
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     # Exploration method: one of vanilla, maxq, maxq_bcsr, dfexpense, dfexpense_isolated, dfexpense_nobcsr,
-    # dfexpense_mean, dfexpense_sample.
+    # dfexpense_mean, dfexpense_sample, and the baselines e3b_state, e3b_image, plan2explore.
     preset: str = "dfexpense"
     exploration: ExplorationOverrides = field(default_factory=ExplorationOverrides)
+    # Models of the E3B and Plan2Explore baselines (explorer.encoder: 'state' or a frozen image encoder).
+    explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
     # Finetuning algorithm: 'dsrl' (DSRL-NA noise actor, hyperparameters in agent.*) or 'resfit' (residual actor,
     # hyperparameters in resfit.*).
     algo: str = "dsrl"
@@ -158,6 +167,15 @@ class FinetuneConfig:
         if exploration.scored and self.algo_config().ensemble_size < 2:
             raise ConfigError(f"preset {self.preset!r} scores candidates with the ensemble: "
                               f"{'agent' if self.algo == 'dsrl' else 'resfit'}.ensemble_size must be >= 2")
+        if exploration.interest != "ensemble" and (problems := self.explorer.validate()):
+            raise ConfigError("; ".join(problems))
+        if self.preset == "e3b_image" and self.explorer.encoder == "state":
+            raise ConfigError("preset e3b_image scores with a frozen image encoder: pass --explorer.encoder="
+                              "torchvision:<arch> --explorer.encoder_weights=<file.safetensors> or "
+                              "--explorer.encoder=<package.module:factory> (and cameras in --env_kwargs)")
+        if self.preset == "e3b_state" and self.explorer.encoder != "state":
+            raise ConfigError(f"preset e3b_state learns its state encoder; for --explorer.encoder="
+                              f"{self.explorer.encoder} use --preset=e3b_image")
         if self.algo == "resfit" and (problems := self.resfit.validate()):
             raise ConfigError("resfit: " + "; ".join(problems))
         if self.uses_demos() and self.demos.root == BUILTIN_DATASET_ROOT and self.task != "two_route":
@@ -202,7 +220,7 @@ class MetricsLog:
     COLUMNS = ("env_steps", "wall_s", "eval_success_rate", "eval_success_lo", "eval_success_hi", "eval_return",
                "train_success_rate", "q_action_loss", "q_noise_loss", "actor_loss", "temperature", "entropy",
                "q_mean", "q_std_heads", "residual_abs", "bcsr_win_rate", "chosen_index_mean", "env_faults", "eval_env_faults",
-               "updates")
+               "e3b_dynamics_loss", "e3b_inverse_loss", "p2e_dynamics_loss", "updates")
 
     def __init__(self, directory: Path):
         self.jsonl = (directory / "metrics.jsonl").open("w")
@@ -285,7 +303,8 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
     nstep = NStepAccumulator(cfg.resfit.n_step if cfg.algo == "resfit" else 1, algo_cfg.gamma, cfg.n_envs)
     offline = load_demo_replay(cfg, base) if cfg.uses_demos() else None
-    collector = FleetCollector(venv, base, agent, exploration, seed=cfg.seed)
+    explorer = make_explorer(exploration.interest, cfg.explorer, dims, cfg.n_envs, venv.single_observation_space)
+    collector = FleetCollector(venv, base, agent, exploration, seed=cfg.seed, explorer=explorer)
     collector.reset()
     stream = RerunStream(cfg.rerun, run_dir=out, task=cfg.task, env_kwargs=cfg.env_kwargs, n_agents=cfg.n_envs,
                          cameras=tuple(cfg.env_kwargs.get("cameras", ())), recording_name=out.name)
@@ -333,6 +352,8 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
                 owed_updates += algo_cfg.gradient_steps * decisions / cfg.n_envs
                 while owed_updates >= 1:
                     last = agent.update(sample_batch(buffer, offline, algo_cfg, generator), base, generator)
+                    if explorer is not None:  # the baseline's models learn at the agent's pace
+                        last.update(explorer.update(generator))
                     updates += 1
                     owed_updates -= 1
     finally:

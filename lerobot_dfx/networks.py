@@ -56,24 +56,27 @@ class EnsembleLayerNorm(nn.Module):
 
 
 class EnsembleMLP(nn.Module):
-    """K MLP heads Q_1..Q_K computed together: input [B, in] (or [K, B, in]) -> output [B, K]."""
+    """K MLP heads Q_1..Q_K computed together: input [B, in] (or [K, B, in]) -> output [B, K] (out_dim 1, critics)
+    or [K, B, out_dim] (vector heads, e.g. Plan2Explore's dynamics ensemble)."""
 
-    def __init__(self, k: int, in_dim: int, hidden: int, layers: int, activation: str = "tanh", layer_norm: bool = True):
+    def __init__(self, k: int, in_dim: int, hidden: int, layers: int, activation: str = "tanh", layer_norm: bool = True,
+                 out_dim: int = 1):
         super().__init__()
         if k < 1:
             raise ValueError(f"ensemble size must be >= 1, got {k}")
-        self.k = k
+        self.k, self.out_dim = k, out_dim
         mods: list[nn.Module] = []
         d = in_dim
         for _ in range(layers):
             mods += [EnsembleLinear(k, d, hidden)] + ([EnsembleLayerNorm(k, hidden)] if layer_norm else [])
             mods.append(ACTIVATIONS[activation]())
             d = hidden
-        mods.append(EnsembleLinear(k, d, 1))
+        mods.append(EnsembleLinear(k, d, out_dim))
         self.net = nn.Sequential(*mods)
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.net(x).squeeze(-1).transpose(0, 1)  # [K, B, 1] -> [B, K]
+        out = self.net(x)
+        return out.squeeze(-1).transpose(0, 1) if self.out_dim == 1 else out  # [K, B, 1] -> [B, K]
 
     def head(self, index: int) -> nn.Module:
         """Head `index` as an ordinary nn.Sequential (same weights, copied): for tests and loop baselines."""

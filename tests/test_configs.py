@@ -27,6 +27,12 @@ def config_class(path: Path):
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.yaml")), ids=lambda p: str(p.relative_to(CONFIGS)))
 def test_config_file_parses(path):
+    if path.parent.name == "experiments":  # a sweep: every one of its runs parses and validates as a finetune
+        from lerobot_dfx.sweep import expand, load_experiment
+
+        for run in expand(load_experiment(path)):
+            draccus.parse(FinetuneConfig, args=run.args[1:]).validate()
+        return
     cfg = draccus.parse(config_class(path), config_path=str(path), args=[])
     if getattr(cfg, "task", "two_route") in TASKS:
         cfg.validate()

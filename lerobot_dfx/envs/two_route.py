@@ -29,6 +29,7 @@ from gymnasium import spaces
 
 OBS_STATE = "observation.state"
 OBS_ENV_STATE = "observation.environment_state"
+OBS_IMAGES = "observation.images"
 
 GAP_X = 0.55
 GAP_HALF_WIDTH = 0.15
@@ -82,6 +83,15 @@ class TwoRouteConfig:
     frame_skip: int = 5
     door_prob: float = 1.0  # probability that one of the two gaps is closed in an episode
     goal_radius: float = 0.1
+    # Camera observations as `observation.images.<camera>` (float32 [3, H, W] in [0, 1], LeRobot's layout); the
+    # task has one camera, "top". Off by default: the built-in base is state-only.
+    cameras: tuple[str, ...] = ()
+    camera_size: int = 64
+
+    def __post_init__(self):
+        self.cameras = tuple(self.cameras)
+        if any(cam != "top" for cam in self.cameras):
+            raise ValueError(f"TwoRoute has one camera, 'top'; got cameras={list(self.cameras)}")
 
 
 class TwoRouteEnv(gym.Env):
@@ -97,16 +107,22 @@ class TwoRouteEnv(gym.Env):
         self.render_mode = render_mode
         self.model = mujoco.MjModel.from_xml_string(_XML)
         self.data = mujoco.MjData(self.model)
+        # Shadow maps cost ~400 ms per frame in software rendering (OSMesa) and 0.3 ms without: no shadows.
+        self.model.vis.quality.shadowsize = 0
         self._door_ids = (
             mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "door_left"),
             mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "door_right"),
         )
         self._goal_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
         self._renderer = None
+        self._camera_renderer = None
+        size = self.config.camera_size
         self.observation_space = spaces.Dict(
             {
                 OBS_STATE: spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32),
                 OBS_ENV_STATE: spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32),
+                **{f"{OBS_IMAGES}.{cam}": spaces.Box(0.0, 1.0, shape=(3, size, size), dtype=np.float32)
+                   for cam in self.config.cameras},
             }
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -153,15 +169,23 @@ class TwoRouteEnv(gym.Env):
         return self._renderer.render()
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for renderer in (self._renderer, self._camera_renderer):
+            if renderer is not None:
+                renderer.close()
+        self._renderer = self._camera_renderer = None
 
     # ---- helpers -------------------------------------------------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
         state = np.concatenate([self.data.qpos[:2], self.data.qvel[:2]]).astype(np.float32)
         env_state = np.concatenate([self.goal, self.doors_closed]).astype(np.float32)
-        return {OBS_STATE: state, OBS_ENV_STATE: env_state}
+        obs = {OBS_STATE: state, OBS_ENV_STATE: env_state}
+        if self.config.cameras:
+            if self._camera_renderer is None:
+                size = self.config.camera_size
+                self._camera_renderer = mujoco.Renderer(self.model, height=size, width=size)
+            self._camera_renderer.update_scene(self.data, camera="top")
+            obs[f"{OBS_IMAGES}.top"] = self._camera_renderer.render().transpose(2, 0, 1).astype(np.float32) / 255.0
+        return obs
 
 
 class TwoRouteExpert:

@@ -1,0 +1,150 @@
+"""The paper's other exploration baselines, adapted (as its Section 5 describes) to choose among the same candidates.
+
+DF-ExpEnse scores each candidate chunk with the critic ensemble it trains anyway. The baselines score the *same*
+M candidates (p of them BC-SR) with extra learned models, and go through the same normalization and selection
+(`lerobot_dfx.exploration.interest_terms`), so only the exploration term differs:
+
+    E3B:          e = v_bar + alpha * b_bar,   b = phi(s'_hat)^T C^-1 phi(s'_hat),  phi(s'_hat) = g(phi(s), a)
+    Plan2Explore: e = d_bar,                   d = mean over dims of Var_j[g_j(s, a)]
+
+with v = min over the critic heads (as DF-ExpEnse's), g a learned dynamics model, C the agent's episodic
+covariance of visited embeddings and g_j a dynamics ensemble. Every explorer has the same small contract with the
+collector (see `CandidateExplorer`): `terms` at a decision, `observe` when decisions finish, `end_episodes`, and
+`update` (one gradient step of its models, called alongside each agent update).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_dfx.exploration import ExplorationTerms
+
+INTERESTS = ("ensemble", "e3b", "plan2explore")
+
+
+@dataclass
+class ExplorerConfig:
+    """Models of the E3B and Plan2Explore baselines (ignored by the ensemble-scored methods)."""
+
+    # State representation of E3B: 'state' learns phi on the base's observation features with an inverse dynamics
+    # head (E3B-State); anything else is a frozen encoder of the image observation (E3B with e.g. DINO weights):
+    # 'torchvision:<arch>' (weights from encoder_weights, a local .safetensors file) or 'package.module:factory'
+    # (a callable returning an nn.Module that maps images [B, 3, H, W] in ImageNet normalization to [B, D]).
+    encoder: str = "state"
+    # Local safetensors weights of a 'torchvision:<arch>' encoder (nothing is downloaded).
+    encoder_weights: str = ""
+    # The image observation the frozen encoder sees (default: the env's first `observation.images.*` key).
+    image_key: str = ""
+    # Images are resized to this size before the frozen encoder (DINO and ImageNet models: 224).
+    image_size: int = 224
+    # Learned embedding size of E3B-State's phi.
+    embed_dim: int = 32
+    # Hidden width and layers of every model (phi, inverse dynamics, dynamics).
+    hidden: int = 128
+    layers: int = 2
+    # E3B's ridge: C starts as ridge * I at every episode start.
+    ridge: float = 0.1
+    # Plan2Explore's dynamics ensemble size.
+    ensemble_size: int = 5
+    lr: float = 1e-3
+    batch_size: int = 128
+    # Transitions kept for training the models (x, a, x'), one per finished decision.
+    memory_capacity: int = 100_000
+
+    def validate(self) -> list[str]:
+        problems = []
+        for name in ("embed_dim", "hidden", "layers", "batch_size", "memory_capacity", "image_size"):
+            if getattr(self, name) < 1:
+                problems.append(f"explorer.{name} must be >= 1, got {getattr(self, name)}")
+        if self.ensemble_size < 2:
+            problems.append(f"explorer.ensemble_size must be >= 2 (disagreement needs two models), got "
+                            f"{self.ensemble_size}")
+        if self.ridge <= 0:
+            problems.append(f"explorer.ridge must be > 0, got {self.ridge}")
+        if self.lr <= 0:
+            problems.append(f"explorer.lr must be > 0, got {self.lr}")
+        return problems
+
+
+class CandidateExplorer(Protocol):
+    """What the fleet collector needs from an exploration baseline."""
+
+    def terms(self, agents: np.ndarray, s: Tensor, raw_obs: dict, chunks: Tensor, q: Tensor, value: str,
+              alpha: float, normalization: str) -> ExplorationTerms:
+        """Scores of the candidates chunks [n, M, n_act, A] of `agents` at observation features s [n, C]."""
+
+    def observe(self, agents: np.ndarray, rows: dict[str, Tensor], raw_next_obs: dict) -> None:
+        """The decisions of `agents` finished as replay `rows` (next observations raw in raw_next_obs)."""
+
+    def end_episodes(self, agents: np.ndarray) -> None:
+        """The episodes of `agents` ended (episodic state resets)."""
+
+    def update(self, generator: torch.Generator | None = None) -> dict[str, float]:
+        """One gradient step of the explorer's models; returns losses."""
+
+
+class TransitionMemory:
+    """A ring buffer of (x, a, x') rows: the explorer's own training data (x may be a frozen encoder's features,
+    which the agent's replay buffer does not hold)."""
+
+    def __init__(self, capacity: int):
+        self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.data: dict[str, Tensor] = {}
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, x: Tensor, a: Tensor, x_next: Tensor) -> None:
+        rows = {"x": x, "a": a, "x_next": x_next}
+        if not self.data:
+            self.data = {k: torch.zeros(self.capacity, v.shape[-1], dtype=v.dtype) for k, v in rows.items()}
+        idx = (self.ptr + torch.arange(len(x))) % self.capacity
+        for k, v in rows.items():
+            self.data[k][idx] = v.detach().cpu()
+        self.ptr = (self.ptr + len(x)) % self.capacity
+        self.size = min(self.capacity, self.size + len(x))
+
+    def sample(self, batch_size: int, generator: torch.Generator | None = None, heads: int | None = None) -> dict:
+        """A batch [B, .] (or one independent batch per ensemble member: [heads, B, .], bootstrapped)."""
+        shape = (batch_size,) if heads is None else (heads, batch_size)
+        idx = torch.randint(self.size, shape, generator=generator)
+        return {k: v[idx] for k, v in self.data.items()}
+
+    def state_dict(self) -> dict:
+        return {"size": self.size, "ptr": self.ptr, **{k: v[: self.size].clone() for k, v in self.data.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.size, self.ptr = int(state["size"]), int(state["ptr"])
+        self.data = {}
+        if self.size:
+            self.data = {k: torch.zeros(self.capacity, state[k].shape[-1], dtype=state[k].dtype)
+                         for k in ("x", "a", "x_next")}
+            for k in self.data:
+                self.data[k][: self.size] = state[k]
+
+
+def make_explorer(interest: str, cfg: ExplorerConfig, dims: dict, n_agents: int, observation_space=None):
+    """The explorer of `interest` ('e3b' or 'plan2explore'), or None for the ensemble-scored methods."""
+    if interest == "ensemble":
+        return None
+    if interest == "e3b":
+        from lerobot_dfx.explorers.e3b import E3BExplorer
+        from lerobot_dfx.explorers.encoders import make_encoder
+
+        encoder = make_encoder(cfg, observation_space)
+        return E3BExplorer(cfg, dims["obs_dim"], dims["chunk_dim"], n_agents, encoder)
+    if interest == "plan2explore":
+        from lerobot_dfx.explorers.plan2explore import Plan2ExploreExplorer
+
+        return Plan2ExploreExplorer(cfg, dims["obs_dim"], dims["chunk_dim"])
+    raise ValueError(f"exploration.interest must be one of {INTERESTS}, got {interest!r}")
+
+
+def value_term(q: Tensor, value: str) -> Tensor:
+    """v [n, M] from the critic ensemble's q [n, M, K]: min (or mean) over heads, as DF-ExpEnse's."""
+    return q.amin(dim=-1) if value == "min" else q.mean(dim=-1)

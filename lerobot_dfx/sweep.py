@@ -1,0 +1,207 @@
+"""`lerobot-dfx sweep`: a grid of finetune runs (tasks x presets x variants x seeds) from an experiment YAML,
+as parallel processes, resumable.
+
+    lerobot-dfx sweep --experiment=configs/experiments/builtin_main.yaml [--jobs=2] [--dry_run=true] [--only=maxq]
+
+An experiment file (see configs/experiments/):
+
+    name: builtin_main
+    output_dir: outputs/sweeps/builtin_main      # run folders: <output_dir>/<task>/<label>/s<seed>
+    tasks:                                       # task -> finetune fields for that task (its base, budgets, ...)
+      two_route: {base.path: outputs/bases/two_route}
+    presets: [dfexpense, vanilla, maxq]
+    seeds: [0, 1, 2]
+    common: {total_env_steps: 12000}             # finetune fields for every run
+    variants:                                    # optional ablation axis: name -> fields (label: <preset>_<name>)
+      K2: {agent.ensemble_size: 2}
+
+Fields are `lerobot-dfx finetune` fields, nested (`agent: {hidden: 64}`) or dotted (`agent.hidden: 64`). A run is
+one `python -m lerobot_dfx finetune ...` process (one torch thread) logging to <output_dir>/logs/. A run is
+finished when its folder holds summary.json and sweep_run.json with the same arguments: finished runs are
+skipped, so an interrupted sweep continues where it stopped. A finished run whose arguments changed in the YAML is
+an error (its results are not overwritten) unless --rerun_changed=true.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from lerobot_dfx.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+EXPERIMENT_KEYS = {"name", "output_dir", "tasks", "presets", "seeds", "common", "variants", "description"}
+
+
+@dataclass
+class SweepConfig:
+    # The experiment YAML (configs/experiments/*.yaml).
+    experiment: str = ""
+    # Parallel runs (0: one per CPU core).
+    jobs: int = 0
+    # Only runs whose name (<task>/<label>/s<seed>) contains this text.
+    only: str = ""
+    # Print the runs and their commands, run nothing.
+    dry_run: bool = False
+    # Rerun finished runs whose arguments changed in the YAML (their old results are replaced).
+    rerun_changed: bool = False
+    # Replaces the experiment's output_dir.
+    output_dir: str = ""
+
+
+@dataclass
+class Run:
+    task: str
+    preset: str
+    variant: str
+    seed: int
+    label: str
+    folder: Path
+    args: list[str]
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}/{self.label}/s{self.seed}"
+
+    def record(self) -> dict:
+        return {"task": self.task, "preset": self.preset, "variant": self.variant, "label": self.label,
+                "seed": self.seed, "args": self.args}
+
+
+def flatten(fields: dict, prefix: str = "") -> dict[str, object]:
+    """{'agent': {'hidden': 64}} -> {'agent.hidden': 64}; env_kwargs stays one JSON-valued field."""
+    flat: dict[str, object] = {}
+    for key, value in (fields or {}).items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and name != "env_kwargs":
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def cli_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, (list, dict)):
+        return json.dumps(value, separators=(",", ":"))
+    return str(value)
+
+
+def load_experiment(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"--experiment: no such file {path} (experiments live in configs/experiments/)")
+    spec = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{path}: an experiment is a mapping with keys {sorted(EXPERIMENT_KEYS)}")
+    unknown = set(spec) - EXPERIMENT_KEYS
+    if unknown:
+        raise ConfigError(f"{path}: unknown keys {sorted(unknown)}; an experiment has {sorted(EXPERIMENT_KEYS)}")
+    for key in ("tasks", "presets", "seeds"):
+        if not spec.get(key):
+            raise ConfigError(f"{path}: '{key}' must list at least one entry")
+    if not isinstance(spec["tasks"], dict):
+        spec["tasks"] = {task: {} for task in spec["tasks"]}
+    spec.setdefault("name", path.stem)
+    return spec
+
+
+def experiment_root(spec: dict, output_dir: str = "") -> Path:
+    return Path(output_dir or spec.get("output_dir") or f"outputs/sweeps/{spec['name']}")
+
+
+def expand(spec: dict, output_dir: str = "") -> list[Run]:
+    """The grid of runs of an experiment, in a stable order (task, preset, variant, seed)."""
+    from lerobot_dfx.envs import get_task
+    from lerobot_dfx.finetune import PRESETS
+
+    root = experiment_root(spec, output_dir)
+    variants = spec.get("variants") or {"": {}}
+    runs = []
+    for task, task_fields in spec["tasks"].items():
+        get_task(task)  # an unknown task fails before anything runs
+        for preset in spec["presets"]:
+            if preset not in PRESETS:
+                raise ConfigError(f"unknown preset {preset!r} in the experiment; choose from {', '.join(PRESETS)}")
+            for variant, variant_fields in variants.items():
+                label = f"{preset}_{variant}" if variant else preset
+                for seed in spec["seeds"]:
+                    folder = root / task / label / f"s{seed}"
+                    fields = {**flatten(spec.get("common")), **flatten(task_fields), **flatten(variant_fields)}
+                    fields.update(task=task, preset=preset, seed=int(seed), output_dir=str(folder), overwrite=True)
+                    args = ["finetune", *(f"--{k}={cli_value(v)}" for k, v in fields.items())]
+                    runs.append(Run(task, preset, variant, int(seed), label, folder, args))
+    return runs
+
+
+def status(run: Run) -> str:
+    """'finished' (same arguments), 'changed' (finished with other arguments) or 'todo'."""
+    record, summary = run.folder / "sweep_run.json", run.folder / "summary.json"
+    if not (record.is_file() and summary.is_file()):
+        return "todo"
+    return "finished" if json.loads(record.read_text()).get("args") == run.args else "changed"
+
+
+def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object]:
+    log_dir.mkdir(parents=True, exist_ok=True)
+    log_file = (log_dir / f"{run.task}_{run.label}_s{run.seed}.log").open("w")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "lerobot_dfx", *run.args], stdout=log_file,
+                            stderr=subprocess.STDOUT, env=env)
+    return proc, log_file
+
+
+def sweep(cfg: SweepConfig) -> dict:
+    spec = load_experiment(cfg.experiment)
+    runs = [r for r in expand(spec, cfg.output_dir) if cfg.only in r.name]
+    states = {r.name: status(r) for r in runs}
+    changed = [r.name for r in runs if states[r.name] == "changed"]
+    if changed and not cfg.rerun_changed:
+        raise ConfigError(f"{len(changed)} finished runs were made with other arguments than the experiment now "
+                          f"gives ({', '.join(changed[:3])}{', ...' if len(changed) > 3 else ''}); their results are "
+                          "kept: pass --rerun_changed=true to replace them, or point --output_dir elsewhere")
+    todo = [r for r in runs if states[r.name] != "finished"]
+    jobs = cfg.jobs or os.cpu_count() or 1
+    log.info("sweep %s: %d runs, %d finished, %d to run, %d at a time", spec["name"], len(runs),
+             len(runs) - len(todo), len(todo), jobs)
+    if cfg.dry_run:
+        for r in runs:
+            print(f"{states[r.name]:>8}  {r.name}  lerobot-dfx {' '.join(r.args[1:])}")
+        return {"runs": len(runs), "todo": len(todo), "failed": [], "dry_run": True}
+
+    log_dir = experiment_root(spec, cfg.output_dir) / "logs"
+    pending, running, failed, done = list(todo), [], [], 0
+    t0 = time.time()
+    while pending or running:
+        while pending and len(running) < jobs:
+            run = pending.pop(0)
+            running.append((run, *launch(run, log_dir)))
+            log.info("started %s", run.name)
+        time.sleep(0.5)
+        for item in list(running):
+            run, proc, log_file = item
+            if proc.poll() is None:
+                continue
+            running.remove(item)
+            log_file.close()
+            if proc.returncode == 0 and (run.folder / "summary.json").is_file():
+                (run.folder / "sweep_run.json").write_text(json.dumps(run.record(), indent=2))
+                done += 1
+                log.info("finished %s (%d/%d, %.0f s)", run.name, done, len(todo), time.time() - t0)
+            else:
+                failed.append(run.name)
+                log.error("FAILED %s (exit %s), see %s", run.name, proc.returncode, log_file.name)
+    return {"runs": len(runs), "ran": done, "failed": failed, "wall_s": round(time.time() - t0, 1),
+            "output_dir": str(log_dir.parent)}
