@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_dfx.errors import CheckpointError, FeatureMismatchError
+from lerobot_dfx.errors import CheckpointError, ConfigError, FeatureMismatchError
 
 OBS_STATE = "observation.state"
 OBS_ENV_STATE = "observation.environment_state"
@@ -43,9 +43,37 @@ def _policy_class(policy_type: str):
         from lerobot_dfx.policies.flow import FlowMatchingPolicy
 
         return FlowMatchingPolicy
+    if policy_type == "dfx_finetuned":
+        raise CheckpointError(
+            "this folder is a `lerobot-dfx finetune` run (policy type 'dfx_finetuned'), not a base: pass its base/ "
+            "subfolder (or the original base) as the base, or evaluate the run itself with `lerobot-dfx eval "
+            "--policy.path=<run folder>`"
+        )
     raise CheckpointError(
         f"unsupported policy type {policy_type!r}: lerobot-dfx finetunes bases of type {', '.join(SUPPORTED_TYPES)}"
     )
+
+
+def check_device(device: str) -> None:
+    """ConfigError unless `device` is a torch device string that exists on this machine."""
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, TypeError, ValueError) as err:
+        raise ConfigError(f"device {device!r} is not a torch device; expected cpu, cuda, cuda:<index> or mps") from err
+    if parsed.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device {device!r} was asked for but CUDA is not available on this machine; "
+                              "pass --device=cpu")
+        if parsed.index is not None and parsed.index >= torch.cuda.device_count():
+            raise ConfigError(f"device {device!r} does not exist: this machine has {torch.cuda.device_count()} "
+                              "CUDA device(s), cuda:0 to cuda:N-1")
+    elif parsed.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError(f"device {device!r} was asked for but MPS is not available on this machine; pass --device=cpu")
+
+
+def check_inference_steps(num_inference_steps: int | None) -> None:
+    if num_inference_steps is not None and num_inference_steps < 1:
+        raise ConfigError(f"num_inference_steps must be >= 1 (or null: the checkpoint's own), got {num_inference_steps}")
 
 
 def resolve_pretrained(path_or_repo_id: str | os.PathLike, revision: str | None = None) -> Path:
@@ -77,7 +105,8 @@ def resolve_pretrained(path_or_repo_id: str | os.PathLike, revision: str | None 
     except (LocalEntryNotFoundError, OSError) as err:
         raise CheckpointError(
             f"cannot reach the Hugging Face Hub for {str(path_or_repo_id)!r} and it is not in the local cache "
-            f"({type(err).__name__}). Offline, either pass a local directory (e.g. --base.path=outputs/bases/...) "
+            f"({type(err).__name__}). Offline, either pass a local directory (--base.path=outputs/bases/... for "
+            "finetune, --policy.path=... for eval) "
             "or download it once on a networked machine with `hf download "
             f"{path_or_repo_id}`, copy the cache (~/.cache/huggingface/hub) here and set HF_HUB_OFFLINE=1."
         ) from err
@@ -90,7 +119,10 @@ def _load_config(directory: Path, device: str, overrides: Mapping[str, object]):
     weights = directory / "model.safetensors"
     for f in (config_file, weights):
         if not f.is_file():
-            raise CheckpointError(f"checkpoint {directory} has no {f.name}; it is not a LeRobot policy folder")
+            raise CheckpointError(
+                f"checkpoint {directory} has no {f.name}; it is not a LeRobot policy folder (expected one written by "
+                "`lerobot-dfx pretrain` or LeRobot: config.json, model.safetensors, policy_preprocessor.json, ...)"
+            )
     try:
         raw = json.loads(config_file.read_text())
     except json.JSONDecodeError as err:
@@ -131,11 +163,11 @@ class FrozenBase:
             self.model.noise_scheduler = self._ddim_scheduler(self.config)
             self.config.noise_scheduler_type = "DDIM"
         if num_inference_steps is not None:
-            if num_inference_steps < 1:
-                raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
+            check_inference_steps(num_inference_steps)
             self.model.num_inference_steps = num_inference_steps
             self.config.num_inference_steps = num_inference_steps
         self.observation_keys = [k for k in self.config.input_features]
+        self._shapes = self.feature_shapes()  # for the per-call shape checks
 
     @staticmethod
     def _ddim_scheduler(config):
@@ -162,6 +194,8 @@ class FrozenBase:
         device: str = "cpu",
         revision: str | None = None,
     ) -> FrozenBase:
+        check_device(device)
+        check_inference_steps(num_inference_steps)
         directory = resolve_pretrained(path_or_repo_id, revision)
         # Image bases must not download backbone weights in the constructor: the checkpoint holds them.
         policy_cls, config = _load_config(directory, device, {"pretrained_backbone_weights": None})
@@ -228,14 +262,28 @@ class FrozenBase:
                 problems.append(f"{key}: the checkpoint expects {expected[key]}, the env gives {observation_shapes[key]}")
         if tuple(action_shape) != expected[ACTION]:
             problems.append(f"action: the checkpoint expects {expected[ACTION]}, the env takes {tuple(action_shape)}")
-        if problems:
-            raise FeatureMismatchError("the base policy does not fit this env:\n  " + "\n  ".join(problems))
+        if problems:  # one line: the CLI prints it as `lerobot-dfx <cmd>: error: ...`
+            raise FeatureMismatchError("the base policy does not fit this env: " + "; ".join(problems)
+                                       + " (use a base pretrained on this task, or the task it was pretrained on)")
+
+    def _check_trailing_shape(self, key: str, value: Tensor) -> None:
+        """FeatureMismatchError when a per-step vector (state, action) has another size than the checkpoint's."""
+        expected = self._shapes[key]
+        if len(expected) == 1 and tuple(value.shape[-1:]) != expected:
+            raise FeatureMismatchError(f"{key}: the checkpoint expects {expected} per step, got values of shape "
+                                       f"{tuple(value.shape)} (data or env of another task?)")
 
     # ---- normalization -----------------------------------------------------------------------------------------
     def normalize_observation(self, observation: Mapping[str, Tensor]) -> dict[str, Tensor]:
         from lerobot.processor import TransitionKey
 
+        missing = [k for k in self.observation_keys if k not in observation]
+        if missing:
+            raise FeatureMismatchError(f"the base needs the observations {', '.join(missing)}, which were not given "
+                                       f"(given: {', '.join(sorted(observation))})")
         obs = {k: torch.as_tensor(observation[k], dtype=torch.float32, device=self.device) for k in self.observation_keys}
+        for k, v in obs.items():
+            self._check_trailing_shape(k, v)
         return self._normalizer({TransitionKey.OBSERVATION: obs})[TransitionKey.OBSERVATION]
 
     def to_env_action(self, chunk: Tensor) -> Tensor:
@@ -249,6 +297,7 @@ class FrozenBase:
         from lerobot.processor import TransitionKey
 
         action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
+        self._check_trailing_shape(ACTION, action)
         return self._normalizer({TransitionKey.ACTION: action})[TransitionKey.ACTION]
 
     # ---- sampling ----------------------------------------------------------------------------------------------

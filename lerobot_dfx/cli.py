@@ -23,10 +23,42 @@ import draccus
 from lerobot_dfx.errors import DfxError
 
 
+def _parse(config_class, argv: list[str], prog: str):
+    """draccus.parse with its decoding errors as one-line ConfigErrors naming the argument and what it expects."""
+    import yaml
+    from draccus.utils import DecodingError
+
+    from lerobot_dfx.errors import ConfigError
+
+    try:
+        return draccus.parse(config_class, args=argv, prog=prog)
+    except DecodingError as err:
+        path = ".".join(str(k) for k in err.key_path)
+        raise ConfigError(f"--{path}: {str(err.message).splitlines()[0]}") from err
+    except yaml.YAMLError as err:  # draccus reads every value as YAML, so the error names no field: find it
+        bad = next((a for a in argv if a.startswith("--") and "=" in a and not _parses_as_yaml(a.split("=", 1)[1])),
+                   "an argument")
+        raise ConfigError(f"{bad} is not valid JSON/YAML ({getattr(err, 'problem', err)}); expected e.g. "
+                          "--env_kwargs='{\"max_episode_steps\": 100}'") from err
+    except FileNotFoundError as err:
+        raise ConfigError(f"config file {err.filename} does not exist; expected --config_path=<an existing YAML "
+                          "file>") from err
+
+
+def _parses_as_yaml(value: str) -> bool:
+    import yaml
+
+    try:
+        yaml.safe_load(value)
+    except yaml.YAMLError:
+        return False
+    return True
+
+
 def _demos(argv):
     from lerobot_dfx.demos import DemosConfig, record_demos
 
-    cfg = draccus.parse(DemosConfig, args=argv, prog="lerobot-dfx demos")
+    cfg = _parse(DemosConfig, argv, "lerobot-dfx demos")
     summary = record_demos(cfg)
     print(json.dumps(summary, indent=2))
 
@@ -34,7 +66,7 @@ def _demos(argv):
 def _import_robomimic(argv):
     from lerobot_dfx.robomimic_import import RobomimicImportConfig, import_robomimic
 
-    cfg = draccus.parse(RobomimicImportConfig, args=argv, prog="lerobot-dfx import-robomimic")
+    cfg = _parse(RobomimicImportConfig, argv, "lerobot-dfx import-robomimic")
     summary = import_robomimic(cfg)
     print(json.dumps(summary, indent=2))
 
@@ -42,7 +74,7 @@ def _import_robomimic(argv):
 def _pretrain(argv):
     from lerobot_dfx.pretrain import PretrainConfig, pretrain
 
-    cfg = draccus.parse(PretrainConfig, args=argv, prog="lerobot-dfx pretrain")
+    cfg = _parse(PretrainConfig, argv, "lerobot-dfx pretrain")
     summary = pretrain(cfg)
     last = summary["loss_history"][-1]
     print(f"saved {summary['output_dir']} ({summary['parameters']} parameters, final loss {last['loss']:.4f}, "
@@ -52,7 +84,7 @@ def _pretrain(argv):
 def _eval(argv):
     from lerobot_dfx.evaluate import EvalConfig, evaluate, format_report
 
-    cfg = draccus.parse(EvalConfig, args=argv, prog="lerobot-dfx eval")
+    cfg = _parse(EvalConfig, argv, "lerobot-dfx eval")
     report = evaluate(cfg)
     print(format_report(report))
     if cfg.output:
@@ -62,8 +94,11 @@ def _eval(argv):
 def _finetune(argv):
     from lerobot_dfx.finetune import FinetuneConfig, finetune
 
-    cfg = draccus.parse(FinetuneConfig, args=argv, prog="lerobot-dfx finetune")
+    cfg = _parse(FinetuneConfig, argv, "lerobot-dfx finetune")
     summary = finetune(cfg)
+    if summary.get("rank", 0):  # a distributed fleet's other shards: rank 0 reports the run
+        print(f"shard {summary['rank']} done at {summary['env_steps']} fleet env steps")
+        return
     key = "eval_return" if summary["metric"] == "return" else "eval_success_rate"
     print(f"{summary['preset']}: {key.replace('_', ' ')} {summary['initial_' + key]:.3f} -> "
           f"{summary['final_' + key]:.3f} after {summary['env_steps']} env steps "
@@ -73,7 +108,7 @@ def _finetune(argv):
 def _push(argv):
     from lerobot_dfx.hub import PushConfig, files_to_upload, push
 
-    cfg = draccus.parse(PushConfig, args=argv, prog="lerobot-dfx push")
+    cfg = _parse(PushConfig, argv, "lerobot-dfx push")
     url = push(cfg)
     print(f"pushed {len(files_to_upload(cfg.folder))} files of {cfg.folder} to {url}")
 
@@ -81,7 +116,7 @@ def _push(argv):
 def _sweep(argv):
     from lerobot_dfx.sweep import SweepConfig, sweep
 
-    cfg = draccus.parse(SweepConfig, args=argv, prog="lerobot-dfx sweep")
+    cfg = _parse(SweepConfig, argv, "lerobot-dfx sweep")
     summary = sweep(cfg)
     print(json.dumps(summary, indent=2))
     if summary["failed"]:
@@ -92,7 +127,7 @@ def _sweep(argv):
 def _report(argv):
     from lerobot_dfx.report import ReportConfig, report
 
-    cfg = draccus.parse(ReportConfig, args=argv, prog="lerobot-dfx report")
+    cfg = _parse(ReportConfig, argv, "lerobot-dfx report")
     summary = report(cfg)
     print(summary["markdown"])
     print(f"report of {summary['runs']} runs written to {summary['out']}")

@@ -103,10 +103,17 @@ class CollectorStats:
 
 
 class FleetCollector:
-    def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0, explorer=None):
+    def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0, explorer=None,
+                 ctx=None):
         self.venv, self.base, self.agent, self.cfg = venv, base, agent, exploration
         # A baseline's models scoring the candidates instead of the ensemble (see lerobot_dfx.explorers), or None.
         self.explorer = explorer
+        # A shard of a distributed fleet (lerobot_dfx.distributed.DistributedContext), or None: one process. With
+        # fleet normalization the shards' statistics are all-reduced at every env step, deciding agents or not.
+        self.ctx = ctx if ctx is not None and ctx.world_size > 1 else None
+        self.fleet_collective = (self.ctx is not None and exploration.scored and exploration.normalization == "fleet")
+        if self.ctx is not None and explorer is not None:
+            raise ValueError("the E3B and Plan2Explore baselines run in one process only (no distributed fleet)")
         self.spec = exploration.spec()
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
@@ -117,8 +124,9 @@ class FleetCollector:
         self.on_decision = None  # optional callback(Decision), e.g. for streaming to Rerun
         self.on_step = None  # optional callback(actions, obs, reward, terminated, truncated, info) after each env step
 
-    def reset(self) -> None:
-        obs, _ = self.venv.reset(seed=self.seed)
+    def reset(self, seed: int | None = None) -> None:
+        """Start every agent's episode (a resumed run passes a new seed: its episodes must not replay the first)."""
+        obs, _ = self.venv.reset(seed=self.seed if seed is None else seed)
         self.obs = obs  # the fleet's current raw observations (an explorer may encode keys the base does not use)
         self.history.reset(obs)
         n, chunk = self.n, self.base.n_action_steps
@@ -131,9 +139,20 @@ class FleetCollector:
         self.episode_return = np.zeros(n)
 
     # ---- one decision for a subset of agents ------------------------------------------------------------------
+    def _terms(self, q: Tensor):
+        cfg = self.cfg
+        if self.fleet_collective:
+            from lerobot_dfx.distributed import distributed_exploration_terms
+
+            return distributed_exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization, self.ctx)
+        return exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
+
     @torch.no_grad()
-    def decide(self, agents: np.ndarray) -> Decision:
+    def decide(self, agents: np.ndarray) -> Decision | None:
         cfg, spec, base = self.cfg, self.spec, self.base
+        if len(agents) == 0:  # none of this shard's agents decides: it still adds its (empty) share to the fleet's sums
+            self._terms(torch.empty(0, spec.m, self.agent.cfg.ensemble_size))
+            return None
         s = base.condition({k: v[agents] for k, v in self.history.get().items()})  # [n, C]
         # [n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
         # its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk).
@@ -144,7 +163,7 @@ class FleetCollector:
             s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
             q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)  # one call
             if self.explorer is None:
-                terms = exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
+                terms = self._terms(q)
             else:
                 raw = {k: v[agents] for k, v in self.obs.items()}
                 terms = self.explorer.terms(agents, s, raw, chunks, q, cfg.value, cfg.alpha, cfg.normalization)
@@ -173,7 +192,7 @@ class FleetCollector:
         """Advance every agent by one env step; returns the replay rows of the decisions that finished (or None)."""
         chunk_len = self.base.n_action_steps
         need = np.flatnonzero(self.step_in_chunk >= chunk_len)
-        if len(need):
+        if len(need) or self.fleet_collective:
             self.decide(need)
         actions = self.env_chunk[np.arange(self.n), self.step_in_chunk]
         obs, reward, terminated, truncated, info = self.venv.step(actions)

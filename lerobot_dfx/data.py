@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from lerobot_dfx.errors import DatasetError
+from lerobot_dfx.errors import DatasetError, FeatureMismatchError
 
 OBS_STATE = "observation.state"
 OBS_ENV_STATE = "observation.environment_state"
@@ -57,6 +57,22 @@ def validate_dataset(dataset) -> None:
     for key in (OBS_STATE, OBS_ENV_STATE, ACTION):
         if key in features and key not in dataset.meta.stats:
             raise DatasetError(f"dataset {dataset.root} has no statistics for {key} (meta/stats.json is malformed)")
+
+
+def check_dataset_fits_base(dataset, base, what: str = "demo dataset") -> None:
+    """FeatureMismatchError naming the dataset when its observation/action features are not the base's.
+
+    `base` is a `FrozenBase`; `what` names the dataset in the message (e.g. "demo dataset (--demos.root)").
+    """
+    features, problems = dataset.meta.features, []
+    for key, expected in base.feature_shapes().items():
+        if key not in features:
+            problems.append(f"{key}: the base expects {expected}, the dataset has no such feature")
+        elif len(expected) == 1 and tuple(features[key]["shape"]) != tuple(expected):  # images: stored HWC or CHW
+            problems.append(f"{key}: the base expects {tuple(expected)}, the dataset has {tuple(features[key]['shape'])}")
+    if problems:
+        raise FeatureMismatchError(f"{what} {dataset.root} does not fit the base: " + "; ".join(problems)
+                                   + " (use demos recorded on the task the base was pretrained on)")
 
 
 class ChunkWindows:

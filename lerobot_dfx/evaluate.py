@@ -46,9 +46,15 @@ class EvalConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
         if self.n_envs < 1:
             raise ConfigError(f"n_envs must be >= 1, got {self.n_envs}")
+        from lerobot_dfx.base import check_device, check_inference_steps
         from lerobot_dfx.envs import get_task
 
         get_task(self.task)
+        check_inference_steps(self.num_inference_steps)
+        check_device(self.device)
+        if self.output and Path(self.output).is_dir():  # found now, not after the episodes have run
+            raise ConfigError(f"--output={self.output} is a folder; expected the path of the JSON report file to "
+                              f"write, e.g. --output={Path(self.output) / 'eval.json'}")
 
 
 def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...]]:

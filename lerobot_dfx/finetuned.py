@@ -274,6 +274,12 @@ def load_finetuned_policy(path: str | os.PathLike, device: str = "cpu", num_infe
     from lerobot_dfx.policies.dfx_finetuned.modeling_dfx_finetuned import resolve_folder
 
     folder = resolve_folder(path, revision)
+    if not (folder / "model.safetensors").is_file():  # found before the base is loaded
+        raise CheckpointError(
+            f"{folder} has no model.safetensors (the finetuned agent's weights); expected a complete `lerobot-dfx "
+            "finetune` run folder (config.json, model.safetensors, base/, the processors): the run may have stopped "
+            "before saving, or the file was removed"
+        )
     try:
         config = PreTrainedConfig.from_pretrained(folder)
     except Exception as err:

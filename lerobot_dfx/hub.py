@@ -20,7 +20,7 @@ from lerobot_dfx.errors import DfxError
 log = logging.getLogger(__name__)
 
 ALLOW_PATTERNS = ["*.json", "*.safetensors", "*.md", "*.png", "*.jsonl", "*.csv"]
-IGNORE_PATTERNS = ["*.tmp", ".cache/*", "*/.cache/*", ".git/*", "*.log"]
+IGNORE_PATTERNS = ["*.tmp", ".cache/*", "*/.cache/*", ".git/*", "*.log", "checkpoints/*", "shards/*"]  # resume state stays local
 _REPO_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
 TOKEN_HELP = ("log in with `hf auth login` (or set HF_TOKEN=<token>) using a token with write access from "
               "https://huggingface.co/settings/tokens")

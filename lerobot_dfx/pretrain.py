@@ -91,6 +91,20 @@ class PretrainConfig:
             raise ConfigError(f"model.type must be 'diffusion' or 'flow', got {m.type!r}")
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigError(f"steps and batch_size must be >= 1, got steps={self.steps}, batch_size={self.batch_size}")
+        if not self.lr > 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        if self.warmup_steps < 0 or self.weight_decay < 0:
+            raise ConfigError(f"warmup_steps and weight_decay must be >= 0, got warmup_steps={self.warmup_steps}, "
+                              f"weight_decay={self.weight_decay}")
+        if self.log_every < 1:
+            raise ConfigError(f"log_every must be >= 1, got {self.log_every}")
+        for name in ("n_obs_steps", "horizon", "kernel_size", "n_groups", "diffusion_step_embed_dim",
+                     "num_train_timesteps", "num_inference_steps"):
+            if getattr(m, name) < 1:
+                raise ConfigError(f"model.{name} must be >= 1, got {getattr(m, name)}")
+        if not m.down_dims or any(d < 1 for d in m.down_dims):
+            raise ConfigError(f"model.down_dims must be a non-empty list of positive widths, e.g. [32,64]; got "
+                              f"{list(m.down_dims)}")
         if m.horizon % (2 ** len(m.down_dims)) != 0:
             raise ConfigError(
                 f"model.horizon={m.horizon} must be a multiple of 2**len(down_dims)={2 ** len(m.down_dims)}"
@@ -102,6 +116,9 @@ class PretrainConfig:
             )
         if any(d % m.n_groups for d in m.down_dims):
             raise ConfigError(f"every model.down_dims entry must be divisible by n_groups={m.n_groups}, got {m.down_dims}")
+        from lerobot_dfx.base import check_device
+
+        check_device(self.device)
 
 
 def build_policy_config(cfg: PretrainConfig, dataset_features: dict):

@@ -47,7 +47,7 @@ def test_same_seed_repeats_the_run(tiny_base_dir, tmp_path):
     assert strip(runs[0]) == strip(runs[1])
 
 
-@pytest.mark.parametrize("preset", sorted(PRESETS))
+@pytest.mark.parametrize("preset", sorted(set(PRESETS) - {"e3b_image"}))  # e3b_image needs cameras: test_explorers
 def test_every_preset_runs(preset, tiny_base_dir, tmp_path):
     assert main(tiny_args(tiny_base_dir, tmp_path / preset, preset=preset, steps=48)) == 0
 

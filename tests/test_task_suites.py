@@ -15,7 +15,7 @@ from lerobot_dfx.cli import main
 from lerobot_dfx.envs import TASKS, make_env, make_vector_env
 from lerobot_dfx.errors import ConfigError
 
-ALL_TASKS = sorted(TASKS)
+ALL_TASKS = sorted(t for t in TASKS if TASKS[t].family != "robot")  # gym_manipulator needs a robot
 # Smoke-tested in the default run; the rest only with `-m slow` (same code path, slower simulators).
 SMOKE_FAST = {"two_route", "robomimic_lift", "two_arm_lift", "hopper", "pusht"}
 

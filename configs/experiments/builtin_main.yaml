@@ -1,9 +1,9 @@
 # lerobot-dfx sweep --experiment=configs/experiments/builtin_main.yaml --jobs=2
-# lerobot-dfx report --runs=outputs/sweeps/builtin_main --out=docs/results/builtin_main
-# The paper's main comparison and its BC-SR and fleet-normalization ablations on the built-in task (DSRL-NA, the
-# default CPU config of `lerobot-dfx finetune`), with a 12k-env-step budget: 3 seeds x 7 methods on 2 cores.
+# lerobot-dfx report --runs=outputs/sweeps/builtin --out=docs/results/builtin     (with builtin_ablations.yaml)
+# The paper's main comparison on the built-in task (DSRL-NA, the default CPU config of `lerobot-dfx finetune`),
+# with an 8k-env-step budget (the default main job runs 24k): 5 methods x 3 seeds fit 2 cores in ~40 min.
 name: builtin_main
-output_dir: outputs/sweeps/builtin_main
+output_dir: outputs/sweeps/builtin/main
 tasks:
   two_route:
     base.path: outputs/bases/two_route   # made by the README's main job (or lerobot-dfx demos + pretrain)
@@ -13,10 +13,8 @@ presets:
   - maxq                 # alpha=0, no BC-SR
   - e3b_state            # same candidates, scored v_bar + alpha * elliptical bonus of the predicted next state
   - plan2explore         # same candidates, the most uncertain under a 5-model dynamics ensemble
-  - dfexpense_nobcsr     # ablation: BC-SR off (3 actor samples)
-  - dfexpense_isolated   # ablation: each agent normalizes over its own candidates only
 seeds: [0, 1, 2]
 common:
-  total_env_steps: 12000
-  eval_every: 4000
+  total_env_steps: 8000
+  eval_every: 2000
   eval_episodes: 100

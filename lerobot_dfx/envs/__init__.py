@@ -125,10 +125,37 @@ register_task(TaskSpec("pusht_keypoints", _lerobot, 10, "2d_pointer",
                        kwargs=dict(env_type="pusht", obs_type="environment_state_agent_pos")))
 
 
+def _robot(render_mode=None, **kwargs):
+    from .robot_env import make_robot_task_env
+
+    return make_robot_task_env(render_mode=render_mode, **kwargs)
+
+
+# A real robot through LeRobot's robot env (lerobot.rl.gym_manipulator); needs --env_kwargs='{"config_path": ...}'.
+register_task(TaskSpec("gym_manipulator", _robot, 10, "real_robot", "A real robot under LeRobot's robot env: the task "
+                       "is whatever its teleoperator / reward classifier rewards.", family="robot"))
+
+
 def get_task(name: str) -> TaskSpec:
     if name not in TASKS:
         raise ConfigError(f"unknown task {name!r}; available tasks: {', '.join(sorted(TASKS))}")
     return TASKS[name]
+
+
+def accepted_env_kwargs(spec: TaskSpec) -> list[str]:
+    """The env kwargs a task takes, where its factory is a known config dataclass (else empty: unknown)."""
+    import dataclasses
+
+    try:
+        if spec.make is _two_route:
+            from .two_route import TwoRouteConfig as config_cls
+        elif spec.make is _robosuite:
+            from .robosuite_env import RobosuiteTaskConfig as config_cls
+        else:
+            return []
+    except ImportError:
+        return []
+    return [f.name for f in dataclasses.fields(config_cls)] + ["render_mode"]
 
 
 def make_env(task: str, render_mode: str | None = None, **kwargs) -> gym.Env:
@@ -138,9 +165,16 @@ def make_env(task: str, render_mode: str | None = None, **kwargs) -> gym.Env:
     except TypeError as err:
         if "unexpected keyword" not in str(err):
             raise
+        accepted = accepted_env_kwargs(spec)
+        unknown = sorted(set(kwargs) - set(accepted)) if accepted else sorted(kwargs)
+        takes = f"it takes {', '.join(accepted)}; " if accepted else ""
         raise ConfigError(
-            f"task {task!r} does not take env kwargs {sorted(kwargs)} ({err}); its defaults are {spec.kwargs}"
+            f"task {task!r} does not take env kwargs {unknown} ({err}); {takes}its defaults are {spec.kwargs}"
         ) from err
+    except ValueError as err:
+        if not kwargs:  # not the user's kwargs: a bug, keep the traceback
+            raise
+        raise ConfigError(f"task {task!r} rejected --env_kwargs {kwargs}: {err}") from err
 
 
 def make_vector_env(task: str, n_envs: int, *, use_async: bool | None = None, **kwargs) -> gym.vector.VectorEnv:

@@ -1,0 +1,361 @@
+"""Bad input: one case per row of docs/bad_inputs.md, in the same order.
+
+The policy: a bad input gets exit status 2 and one line `lerobot-dfx <cmd>: error: <message>` on stderr (a DfxError,
+no traceback); the message names what was wrong and what was expected; nothing the user gave (an output folder, a
+dataset, a checkpoint) is deleted or changed. Every case runs `lerobot_dfx.cli.main` in-process and fails before any
+real training: validation, checkpoint loading and env/base checks all come first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import untrained_base
+from lerobot_dfx.cli import main
+
+# Tiny finetune budgets: should a validation ever let a case through, it still ends in seconds.
+TINY = ["--total_env_steps=8", "--eval_every=8", "--eval_episodes=1", "--eval_n_envs=1", "--n_envs=2",
+        "--learning_starts=4", "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=2",
+        "--agent.batch_size=4", "--agent.noise_critic_steps=1", "--agent.gradient_steps=1",
+        '--env_kwargs={"max_episode_steps": 8}']
+EVAL = ["--episodes=1", "--n_envs=1", "--output="]
+
+
+# ---- fixtures and helpers --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def base_dir(tmp_path_factory) -> Path:
+    """A tiny untrained diffusion base shaped for two_route (obs (4,) + (4,), action (2,))."""
+    return untrained_base("two_route", tmp_path_factory.mktemp("bad_inputs") / "base", stats_steps=24)
+
+
+@pytest.fixture(scope="module")
+def run_dir(base_dir, tmp_path_factory) -> Path:
+    """A finished (8 env steps) `lerobot-dfx finetune` run folder."""
+    out = tmp_path_factory.mktemp("bad_inputs") / "run"
+    assert main(["finetune", f"--base.path={base_dir}", f"--output_dir={out}", *TINY]) == 0
+    return out
+
+
+def finetune_args(base_dir, out, *extra) -> list[str]:
+    return ["finetune", f"--base.path={base_dir}", f"--output_dir={out}", *TINY, *extra]
+
+
+def expect_error(rc: int, err: str, command: str, *patterns: str) -> str:
+    """Exit 2, the last stderr line is the one-line `lerobot-dfx <command>: error: ...` and matches every pattern."""
+    assert rc == 2, f"exit status {rc}, stderr:\n{err}"
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    prefix = f"lerobot-dfx {command}: error: "
+    assert lines and lines[-1].startswith(prefix), f"the last stderr line is not the one-line error:\n{err}"
+    message = lines[-1][len(prefix):]
+    for pattern in patterns:
+        assert re.search(pattern, message), f"{pattern!r} not in the message: {message}"
+    return message
+
+
+def run(capsys, args: list[str]) -> tuple[int, str]:
+    rc = main([str(a) for a in args])
+    return rc, capsys.readouterr().err
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every file under folder with the hash of its bytes: equal snapshots = nothing deleted or changed."""
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def user_folder(path: Path) -> Path:
+    path.mkdir(parents=True)
+    (path / "notes.txt").write_text("the user's own file")
+    return path
+
+
+def make_dataset(root: Path, features: dict, frames: int = 12) -> Path:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset.create("local/bad", fps=20, features=features, root=root, use_videos=False)
+    for _ in range(frames):
+        ds.add_frame({**{k: np.zeros(f["shape"], np.bool_ if f["dtype"] == "bool" else np.float32)
+                         for k, f in features.items()}, "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def vec(n: int, dtype: str = "float32") -> dict:
+    return {"dtype": dtype, "shape": (n,), "names": None}
+
+
+# ---- 1. config values --------------------------------------------------------------------------------------------
+FINETUNE_CONFIG_CASES = [
+    ("unknown_preset", ["--preset=greedy"], ["unknown preset 'greedy'", "choose one of vanilla, .*dfexpense"]),
+    ("n_envs_zero", ["--n_envs=0"], [r"n_envs must be >= 1, got 0"]),
+    ("p_greater_than_m", ["--exploration.m=3", "--exploration.p=4"], [r"BC-SR candidates p must be in \[0, M=3\]",
+                                                                       "got p=4"]),
+    ("alpha_on_a_k1_ensemble", ["--exploration.alpha=0.5", "--agent.ensemble_size=1"],
+     ["preset 'dfexpense' scores candidates with the ensemble", "agent.ensemble_size must be >= 2"]),
+    ("unknown_algo", ["--algo=ppo"], ["unknown algo 'ppo'", "dsrl, resfit"]),
+    ("bad_exploration_value", ["--exploration.value=max"], [r"exploration.value must be one of \('min', 'mean'\)",
+                                                             "got 'max'"]),
+    ("negative_gradient_steps", ["--agent.gradient_steps=-1"], ["agent.gradient_steps", "must be >= 0"]),
+    ("push_to_hub_without_repo_id", ["--push_to_hub=true"], ["--push_to_hub=true needs --repo_id=<user or org>/<name>"]),
+    ("bad_rerun_mode", ["--rerun.mode=bogus"], ["rerun.mode must be one of off, spawn, connect, save", "'bogus'"]),
+]
+
+
+@pytest.mark.parametrize("extra,patterns", [c[1:] for c in FINETUNE_CONFIG_CASES],
+                         ids=[c[0] for c in FINETUNE_CONFIG_CASES])
+def test_finetune_config_value(extra, patterns, base_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    expect_error(*run(capsys, finetune_args(base_dir, out, *extra)), "finetune", *patterns)
+    assert not out.exists()  # rejected before anything was written
+
+
+OTHER_CONFIG_CASES = [
+    ("eval_zero_episodes", ["eval", "--episodes=0", "--output="], "eval", [r"episodes must be >= 1, got 0"]),
+    ("eval_zero_inference_steps", ["eval", "--policy.path={base}", "--num_inference_steps=0", *EVAL], "eval",
+     [r"num_inference_steps must be >= 1", "got 0"]),
+    ("eval_unknown_device", ["eval", "--policy.path={base}", "--device=gpu", *EVAL], "eval",
+     ["device 'gpu' is not a torch device", "expected cpu, cuda"]),
+    pytest.param("eval_cuda_without_gpu", ["eval", "--policy.path={base}", "--device=cuda", *EVAL], "eval",
+                 ["device 'cuda'", "CUDA is not available", "--device=cpu"],
+                 marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")),
+    ("eval_output_is_a_folder", ["eval", "--policy.path={base}", "--output={tmp}", "--episodes=1", "--n_envs=1"],
+     "eval", ["--output=.* is a folder", "expected the path of the JSON report file"]),
+    ("pretrain_zero_groups", ["pretrain", "--model.n_groups=0", "--dataset.root={tmp}/none", "--output_dir={tmp}/o"],
+     "pretrain", [r"model.n_groups must be >= 1, got 0"]),
+    ("pretrain_negative_lr", ["pretrain", "--lr=-1", "--dataset.root={tmp}/none", "--output_dir={tmp}/o"],
+     "pretrain", [r"lr must be > 0, got -1"]),
+]
+
+
+def _id(case):
+    return case.values[0] if hasattr(case, "values") else case[0]
+
+
+@pytest.mark.parametrize("name,args,command,patterns", OTHER_CONFIG_CASES, ids=[_id(c) for c in OTHER_CONFIG_CASES])
+def test_eval_and_pretrain_config_value(name, args, command, patterns, base_dir, tmp_path, capsys):
+    args = [a.format(base=base_dir, tmp=tmp_path) for a in args]
+    before = snapshot(tmp_path)
+    expect_error(*run(capsys, args), command, *patterns)
+    assert snapshot(tmp_path) == before and not (tmp_path / "o").exists()
+
+
+# ---- 2. CLI arguments --------------------------------------------------------------------------------------------
+def test_unknown_command(capsys):
+    rc, err = run(capsys, ["finetun", "--preset=vanilla"])
+    assert rc == 2 and "Traceback" not in err
+    assert err.startswith("lerobot-dfx: unknown command 'finetun'")
+    assert "commands:" in err and "  finetune " in err  # the usage lists the real ones
+
+
+@pytest.mark.parametrize("arg", ["--nonsense=1", "--agent.hiden=16"], ids=["top_level", "nested_typo"])
+def test_unknown_field(arg, base_dir, tmp_path, capsys):
+    # draccus is argparse underneath: the usage block, then the one-line error, then SystemExit(2).
+    with pytest.raises(SystemExit) as exit_:
+        main(finetune_args(base_dir, tmp_path / "run", arg))
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1] == f"lerobot-dfx finetune: error: unrecognized arguments: {arg}"
+    assert not (tmp_path / "run").exists()
+
+
+
+def test_malformed_env_kwargs_json(base_dir, tmp_path, capsys):
+    expect_error(*run(capsys, finetune_args(base_dir, tmp_path / "run", "--env_kwargs={bad json")), "finetune",
+                 "--env_kwargs", "JSON|YAML", r"\{bad json")
+
+
+def test_non_integer_value(base_dir, tmp_path, capsys):
+    expect_error(*run(capsys, finetune_args(base_dir, tmp_path / "run", "--n_envs=abc")), "finetune",
+                 "n_envs", "'abc'", "int")
+
+
+def test_missing_config_file(tmp_path, capsys):
+    expect_error(*run(capsys, ["eval", f"--config_path={tmp_path / 'missing.yaml'}"]), "eval",
+                 "missing.yaml", "does not exist|[Nn]o such file")
+
+
+# ---- 3. checkpoints ----------------------------------------------------------------------------------------------
+def test_base_path_does_not_exist(tmp_path, capsys):
+    expect_error(*run(capsys, finetune_args(tmp_path / "no_base", tmp_path / "run")), "finetune",
+                 "checkpoint directory '.*no_base' does not exist", "expected a folder written by `lerobot-dfx pretrain`",
+                 "or a hub id like 'user/name'")
+
+
+def test_folder_without_config_json(tmp_path, capsys):
+    folder = user_folder(tmp_path / "my_folder")
+    expect_error(*run(capsys, ["eval", f"--policy.path={folder}", *EVAL]), "eval",
+                 "my_folder has no config.json", "not a LeRobot policy folder", "expected one written by")
+    assert (folder / "notes.txt").read_text() == "the user's own file"
+
+
+def test_config_of_a_non_diffusion_policy(base_dir, tmp_path, capsys):
+    bad = tmp_path / "act_policy"
+    shutil.copytree(base_dir, bad)
+    config = json.loads((bad / "config.json").read_text())
+    (bad / "config.json").write_text(json.dumps({**config, "type": "act"}))
+    before = snapshot(bad)
+    expect_error(*run(capsys, ["eval", f"--policy.path={bad}", *EVAL]), "eval",
+                 "unsupported policy type 'act'", "bases of type diffusion, dfx_flow")
+    assert snapshot(bad) == before
+
+
+def test_truncated_weights(base_dir, tmp_path, capsys):
+    bad = tmp_path / "truncated"
+    shutil.copytree(base_dir, bad)
+    weights = bad / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    before = snapshot(bad)
+    expect_error(*run(capsys, ["eval", f"--policy.path={bad}", *EVAL]), "eval",
+                 "truncated/model.safetensors could not be loaded", "corrupted or belongs to another architecture")
+    assert snapshot(bad) == before
+
+
+def test_finetune_run_folder_given_as_base(run_dir, tmp_path, capsys):
+    expect_error(*run(capsys, finetune_args(run_dir, tmp_path / "run2")), "finetune",
+                 "`lerobot-dfx finetune` run", "'dfx_finetuned'", "not a base", "its base/ subfolder")
+
+
+def test_eval_of_a_run_folder_without_weights(run_dir, tmp_path, capsys):
+    broken = tmp_path / "run"
+    shutil.copytree(run_dir, broken)
+    (broken / "model.safetensors").unlink()
+    expect_error(*run(capsys, ["eval", f"--policy.path={broken}", *EVAL]), "eval",
+                 "run has no model.safetensors", "finetuned agent's weights", "expected a complete `lerobot-dfx finetune` run")
+
+
+def test_hub_id_not_in_the_offline_cache(tmp_path, monkeypatch, capsys):
+    import huggingface_hub.constants as hf_constants
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setattr(hf_constants, "HF_HUB_OFFLINE", True)
+    monkeypatch.setattr(hf_constants, "HF_HUB_CACHE", str(tmp_path / "empty_cache"))
+    expect_error(*run(capsys, ["eval", "--policy.path=someone/not-cached-policy", *EVAL]), "eval",
+                 "'someone/not-cached-policy'", "not in the local cache", "--policy.path=", "hf download",
+                 "HF_HUB_OFFLINE=1")
+
+
+# ---- 4. datasets -------------------------------------------------------------------------------------------------
+def test_pretrain_dataset_root_missing(tmp_path, capsys):
+    expect_error(*run(capsys, ["pretrain", f"--dataset.root={tmp_path / 'no_demos'}", f"--output_dir={tmp_path / 'o'}"]),
+                 "pretrain", "dataset folder .*no_demos does not exist", "record one with `lerobot-dfx demos`")
+    assert not (tmp_path / "o").exists()
+
+
+def test_pretrain_folder_that_is_not_a_dataset(tmp_path, capsys):
+    folder = user_folder(tmp_path / "csv_data")
+    expect_error(*run(capsys, ["pretrain", f"--dataset.root={folder}", f"--output_dir={tmp_path / 'o'}"]),
+                 "pretrain", "csv_data is not a LeRobotDataset", "meta/info.json is missing")
+    assert snapshot(folder) == {"notes.txt": hashlib.sha256(b"the user's own file").hexdigest()}
+
+
+def test_pretrain_dataset_without_action(tmp_path, capsys):
+    root = make_dataset(tmp_path / "no_action", {"observation.state": vec(4), "observation.environment_state": vec(4)})
+    before = snapshot(root)
+    expect_error(*run(capsys, ["pretrain", f"--dataset.root={root}", "--dataset.repo_id=local/bad",
+                               f"--output_dir={tmp_path / 'o'}", "--steps=1"]), "pretrain",
+                 "no_action lacks the features a diffusion policy needs: action", "it has: .*observation.state")
+    assert snapshot(root) == before and not (tmp_path / "o").exists()
+
+
+@pytest.fixture()
+def three_dim_action_demos(tmp_path) -> Path:
+    """Demos of another task: action (3,) where the two_route base acts in (2,)."""
+    return make_dataset(tmp_path / "act3_demos", {"observation.state": vec(4), "observation.environment_state": vec(4),
+                                                  "action": vec(3), "next.reward": vec(1),
+                                                  "next.success": vec(1, "bool")})
+
+
+def test_resfit_demos_with_another_action_shape(base_dir, three_dim_action_demos, tmp_path, capsys):
+    args = finetune_args(base_dir, tmp_path / "run", "--algo=resfit", f"--demos.root={three_dim_action_demos}",
+                         "--demos.repo_id=local/bad", "--resfit.hidden=16", "--resfit.layers=2",
+                         "--resfit.ensemble_size=2", "--resfit.batch_size=4")
+    expect_error(*run(capsys, args), "finetune", "demo dataset", "act3_demos", r"action: the base expects \(2,\)",
+                 r"the dataset has \(3,\)")
+
+
+def test_demo_dataset_check_names_the_dataset(base_dir, three_dim_action_demos):
+    # The check the finetune.py fix above calls, on its own.
+    from lerobot_dfx.base import FrozenBase
+    from lerobot_dfx.data import check_dataset_fits_base, load_dataset
+    from lerobot_dfx.errors import FeatureMismatchError
+
+    with pytest.raises(FeatureMismatchError, match=r"demo dataset .*act3_demos does not fit the base: action: the base "
+                                                   r"expects \(2,\), the dataset has \(3,\)"):
+        check_dataset_fits_base(load_dataset("local/bad", str(three_dim_action_demos)), FrozenBase.from_pretrained(base_dir))
+
+
+def test_import_robomimic_file_that_is_not_hdf5(tmp_path, capsys):
+    fake = tmp_path / "low_dim.hdf5"
+    fake.write_text("not an hdf5 file")
+    expect_error(*run(capsys, ["import-robomimic", f"--hdf5_path={fake}", f"--output_dir={tmp_path / 'o'}"]),
+                 "import-robomimic", "low_dim.hdf5", "hdf5|HDF5")
+    assert fake.read_text() == "not an hdf5 file" and not (tmp_path / "o").exists()
+
+
+# ---- 5. env mismatches -------------------------------------------------------------------------------------------
+MISMATCH = [r"the base policy does not fit this env: observation.state: the checkpoint expects \(4,\), the env gives",
+            r"action: the checkpoint expects \(2,\), the env takes", "use a base pretrained on this task"]
+
+
+@pytest.mark.parametrize("command,task", [("eval", "hopper"), ("finetune", "hopper"),
+                                          pytest.param("eval", "robomimic_lift", marks=pytest.mark.slow)],
+                         ids=["eval-hopper", "finetune-hopper", "eval-robomimic_lift"])
+def test_two_route_base_on_another_task(command, task, base_dir, tmp_path, capsys):
+    if command == "eval":
+        args = ["eval", f"--policy.path={base_dir}", f"--task={task}", *EVAL]
+    else:
+        args = ["finetune", f"--base.path={base_dir}", f"--task={task}", f"--output_dir={tmp_path / 'run'}",
+                *[a for a in TINY if not a.startswith("--env_kwargs")]]
+    expect_error(*run(capsys, args), command, *MISMATCH)
+    assert not (tmp_path / "run" / "model.safetensors").exists()
+
+
+def test_unknown_task(base_dir, capsys):
+    expect_error(*run(capsys, ["eval", f"--policy.path={base_dir}", "--task=two_routes", *EVAL]), "eval",
+                 "unknown task 'two_routes'", "available tasks: .*two_route")
+
+
+def test_unknown_env_kwarg(base_dir, capsys):
+    expect_error(*run(capsys, ["eval", f"--policy.path={base_dir}", '--env_kwargs={"max_steps": 8}', *EVAL]), "eval",
+                 r"task 'two_route' does not take env kwargs \['max_steps'\]", "it takes max_episode_steps, ")
+
+
+def test_bad_env_kwarg_value(base_dir, capsys):
+    expect_error(*run(capsys, ["eval", f"--policy.path={base_dir}", '--env_kwargs={"cameras": ["side"]}', *EVAL]),
+                 "eval", "task 'two_route' rejected --env_kwargs", "one camera, 'top'", r"got cameras=\['side'\]")
+
+
+# ---- 6. existing outputs -----------------------------------------------------------------------------------------
+def test_finetune_into_an_existing_run_folder(run_dir, base_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(run_dir, out)
+    before = snapshot(out)
+    expect_error(*run(capsys, finetune_args(base_dir, out)), "finetune",
+                 "run already exists", "pass --overwrite=true to replace it")
+    assert snapshot(out) == before
+
+
+def test_pretrain_into_an_existing_folder(tmp_path, capsys):
+    out = user_folder(tmp_path / "my_base")
+    expect_error(*run(capsys, ["pretrain", f"--dataset.root={tmp_path / 'none'}", f"--output_dir={out}"]), "pretrain",
+                 "my_base already exists", "--overwrite=true")
+    assert snapshot(out) == {"notes.txt": hashlib.sha256(b"the user's own file").hexdigest()}
+
+
+def test_overwrite_with_a_bad_base_keeps_the_old_run(run_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(run_dir, out)
+    before = snapshot(out)
+    expect_error(*run(capsys, finetune_args(tmp_path / "no_base", out, "--overwrite=true")), "finetune",
+                 "no_base' does not exist")
+    assert snapshot(out) == before
