@@ -41,7 +41,7 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.hooks import RemovableHandle
 
-from lerobot_dfx.exploration import NORMALIZATIONS, VALUES, ExplorationTerms, exploration_terms
+from lerobot_dfx.exploration import ExplorationTerms, exploration_terms, validate_q
 
 from lerobot_dfx.errors import DfxError
 
@@ -239,17 +239,7 @@ def fleet_sums(v: Tensor, d: Tensor, ctx: DistributedContext, group: dist.Proces
 
 def _validate(q: Tensor, value: str, normalization: str) -> None:
     # exploration_terms' checks, less N >= 1: a shard may hold no deciding agent at this env step.
-    if q.ndim != 3:
-        raise ValueError(f"q must be [N agents, C candidates, K heads], got shape {tuple(q.shape)}")
-    _, c, k = q.shape
-    if c < 1:
-        raise ValueError(f"each agent needs at least one candidate (C >= 1), got C={c}")
-    if k < 2:
-        raise ValueError(f"critic disagreement (std over heads) needs an ensemble of K >= 2 heads, got K={k}")
-    if value not in VALUES:
-        raise ValueError(f"value must be one of {VALUES}, got {value!r}")
-    if normalization not in NORMALIZATIONS:
-        raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
+    validate_q(q, value, normalization, min_agents=0)
 
 
 def distributed_exploration_terms(

@@ -44,11 +44,13 @@ def _standardize(x: Tensor, dims: tuple[int, ...]) -> Tensor:
     return torch.where(std > 0, (x - mean) / torch.where(std > 0, std, torch.ones_like(std)), torch.zeros_like(x))
 
 
-def exploration_terms(q: Tensor, alpha: float, value: str = "min", normalization: str = "fleet") -> ExplorationTerms:
+def validate_q(q: Tensor, value: str, normalization: str, min_agents: int = 1) -> None:
+    """ValueError for ensemble Q-values q that are not [N >= min_agents, C >= 1, K >= 2] or for unknown options (a
+    shard of a distributed fleet may hold no deciding agent: min_agents 0)."""
     if q.ndim != 3:
         raise ValueError(f"q must be [N agents, C candidates, K heads], got shape {tuple(q.shape)}")
     n, c, k = q.shape
-    if n < 1:
+    if n < min_agents:
         raise ValueError("q must hold at least one agent (N >= 1)")
     if c < 1:
         raise ValueError(f"each agent needs at least one candidate (C >= 1), got C={c}")
@@ -58,6 +60,10 @@ def exploration_terms(q: Tensor, alpha: float, value: str = "min", normalization
         raise ValueError(f"value must be one of {VALUES}, got {value!r}")
     if normalization not in NORMALIZATIONS:
         raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
+
+
+def exploration_terms(q: Tensor, alpha: float, value: str = "min", normalization: str = "fleet") -> ExplorationTerms:
+    validate_q(q, value, normalization)
     if not torch.isfinite(q).all():
         bad = (~torch.isfinite(q)).nonzero()[0].tolist()
         raise ValueError(f"q holds NaN or infinite Q-values (first at agent, candidate, head = {bad})")
