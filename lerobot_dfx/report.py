@@ -84,7 +84,9 @@ def _std(x: np.ndarray) -> float:
 
 
 def curve_on(rows: list[dict], steps: np.ndarray, key: str) -> np.ndarray:
-    by_step = {r["env_steps"]: r.get(key) for r in rows}
+    """The values of `key` at `steps` (NaN where missing; the collection success before any episode ended too)."""
+    by_step = {r["env_steps"]: None if key == "train_success_rate" and r.get("train_episodes") == 0 else r.get(key)
+               for r in rows}
     return np.array([np.nan if by_step.get(s) is None else float(by_step[s]) for s in steps])
 
 
@@ -102,7 +104,8 @@ def summarize_method(runs: list[RunCurve], key: str, budget: int, threshold: flo
     out = {"seeds": [run.seed for run in runs], "env_steps": steps.tolist(), "curve_mean": curves.mean(0).tolist(),
            "curve_std": [(_std(c)) for c in curves.T], "final": final.tolist(), "final_mean": float(final.mean()),
            "final_std": _std(final), "auc": auc.tolist(), "auc_mean": float(auc.mean()), "auc_std": _std(auc),
-           "collect_curve_mean": np.nanmean(collect, 0).tolist(), "collect_final": collect[:, -1].tolist(),
+           "collect_curve_mean": [float(np.nanmean(c)) if np.isfinite(c).any() else None for c in collect.T],
+           "collect_final": collect[:, -1].tolist(),
            "collect_final_mean": float(np.nanmean(collect[:, -1])), "collect_final_std": _std(collect[:, -1])}
     if key == "eval_success_rate":
         reached = [float(steps[np.argmax(c >= threshold)]) if (c >= threshold).any() else None for c in curves]
@@ -150,7 +153,7 @@ def plot_task(task: str, methods: dict[str, dict], key: str, path: Path) -> None
         steps, mean, std = np.array(s["env_steps"]), np.array(s["curve_mean"]), np.array(s["curve_std"])
         (line,) = ax.plot(steps, mean, marker="o", ms=3, label=f"{label} (n={len(s['seeds'])})")
         ax.fill_between(steps, mean - std, mean + std, alpha=0.15, color=line.get_color())
-        bx.plot(steps, s["collect_curve_mean"], marker="o", ms=3, color=line.get_color(), label=label)
+        bx.plot(steps, np.array(s["collect_curve_mean"], dtype=float), marker="o", ms=3, color=line.get_color(), label=label)
     ax.set_title(f"{task}: evaluation (exploration off), mean ± std over seeds")
     ax.set_ylabel("eval return" if key == "eval_return" else "eval success rate")
     bx.set_title("collected episodes: success so far (mean over seeds)")
