@@ -32,6 +32,18 @@ def torchrun(args: list[str], max_restarts: int = 0) -> subprocess.Popen:
     return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def finish(launcher: subprocess.Popen, timeout: float) -> str:
+    """torchrun's output once it ends; a launcher still running at the timeout is killed with its workers."""
+    try:
+        return launcher.communicate(timeout=timeout)[0]
+    except subprocess.TimeoutExpired:
+        for rank in (0, 1):
+            if (pid := shard_pid(launcher, rank)) is not None:
+                os.kill(pid, signal.SIGKILL)
+        launcher.kill()
+        raise
+
+
 def shard_pid(launcher: subprocess.Popen, rank: int) -> int | None:
     """The pid of the worker process torchrun started for `rank` (read from its environment)."""
     for entry in Path("/proc").iterdir():
@@ -63,7 +75,7 @@ def kill_shard_after_checkpoint(launcher, out: Path, rank: int, timeout: float =
 def test_two_shard_fleet_finetunes_to_the_end(tiny_base_dir, tmp_path):
     out = tmp_path / "run"
     launcher = torchrun(tiny_args(tiny_base_dir, out, steps=160))
-    log, _ = launcher.communicate(timeout=400)
+    log = finish(launcher, 400)
     assert launcher.returncode == 0, log[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["world_size"] == 2 and summary["env_steps"] == 160 and summary["updates"] > 0
@@ -80,7 +92,7 @@ def test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it(tiny_base_di
     args = tiny_args(tiny_base_dir, out, steps=4000) + ["--eval_every=400", "--checkpoint_every=400"]
     launcher = torchrun(args, max_restarts=0)
     kill_shard_after_checkpoint(launcher, out, rank=1)
-    log, _ = launcher.communicate(timeout=300)
+    log = finish(launcher, 300)
     assert launcher.returncode != 0 and not (out / "summary.json").exists()
     assert ("rank 0 of 2 lost the fleet" in log or "rank 0 of 2 was stopped by its launcher" in log) and \
         "--resume=true" in log, "\n".join(l for l in log.splitlines() if "rank" in l.lower() and "Map" not in l)[-4000:]
@@ -89,7 +101,7 @@ def test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it(tiny_base_di
     args = tiny_args(tiny_base_dir, out, steps=1200) + ["--eval_every=400", "--checkpoint_every=400", "--resume=true"]
     launcher = torchrun(args, max_restarts=1)
     kill_shard_after_checkpoint(launcher, out, rank=1)
-    log, _ = launcher.communicate(timeout=400)
+    log = finish(launcher, 400)
     assert launcher.returncode == 0, log[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["resumed_from"] is not None and summary["env_steps"] == 1200
