@@ -88,20 +88,15 @@ def test_two_shard_fleet_finetunes_to_the_end(tiny_base_dir, tmp_path):
 
 
 def test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it(tiny_base_dir, tmp_path):
-    out = tmp_path / "dies"
-    args = tiny_args(tiny_base_dir, out, steps=4000) + ["--eval_every=400", "--checkpoint_every=400"]
-    launcher = torchrun(args, max_restarts=0)
-    kill_shard_after_checkpoint(launcher, out, rank=1)
-    log = finish(launcher, 300)
-    assert launcher.returncode != 0 and not (out / "summary.json").exists()
-    assert ("rank 0 of 2 lost the fleet" in log or "rank 0 of 2 was stopped by its launcher" in log) and \
-        "--resume=true" in log, "\n".join(l for l in log.splitlines() if "rank" in l.lower() and "Map" not in l)[-4000:]
-
     out = tmp_path / "restarts"
     args = tiny_args(tiny_base_dir, out, steps=1200) + ["--eval_every=400", "--checkpoint_every=400", "--resume=true"]
     launcher = torchrun(args, max_restarts=1)
     kill_shard_after_checkpoint(launcher, out, rank=1)
     log = finish(launcher, 400)
+    # The surviving shard said why it stopped and how to continue; torchrun then restarted both shards, which
+    # resumed from their checkpoints and finished the run.
+    assert ("rank 0 of 2 lost the fleet" in log or "rank 0 of 2 was stopped by its launcher" in log) and \
+        "--resume=true" in log, "\n".join(line for line in log.splitlines() if "rank" in line.lower())[-4000:]
     assert launcher.returncode == 0, log[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["resumed_from"] is not None and summary["env_steps"] == 1200

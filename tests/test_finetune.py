@@ -54,7 +54,7 @@ def test_every_preset_runs(preset, tiny_base_dir, tmp_path):
 
 def test_presets_resolve_as_documented():
     assert FinetuneConfig(preset="dfexpense").resolved_exploration().__dict__ == dict(
-        m=3, p=1, alpha=0.5, value="min", normalization="fleet", selection="argmax", temperature=1.0)
+        m=3, p=1, alpha=0.5, value="min", normalization="fleet", selection="argmax", temperature=1.0, interest="ensemble")
     cfg = FinetuneConfig(preset="maxq")
     assert cfg.resolved_exploration().alpha == 0.0 and cfg.resolved_exploration().p == 0
     cfg.exploration.p = 1

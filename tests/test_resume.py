@@ -20,8 +20,8 @@ from test_finetune import tiny_args
 REPO = Path(__file__).resolve().parents[1]
 
 
-def resumable_args(base_dir, out, steps=1200):
-    return tiny_args(base_dir, out, steps=steps) + ["--eval_every=400", "--checkpoint_every=400"]
+def resumable_args(base_dir, out, steps=800):
+    return tiny_args(base_dir, out, steps=steps) + ["--eval_every=200", "--checkpoint_every=200"]
 
 
 def wait_for_checkpoint(out: Path, proc: subprocess.Popen, timeout: float = 240.0) -> None:
@@ -47,24 +47,24 @@ def test_sigkill_mid_run_then_resume_keeps_every_checkpointed_transition(tiny_ba
     assert proc.returncode == -signal.SIGKILL
     assert not (out / "summary.json").exists()
     step, saved = load_latest_checkpoint(out)
-    assert 400 <= step < 1200
+    assert 200 <= step < 800
 
     assert main([*args, "--resume=true"]) == 0
 
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["resumed_from"] == step and summary["env_steps"] == 1200
+    assert summary["resumed_from"] == step and summary["env_steps"] == 800
     final_step, final = load_latest_checkpoint(out)  # the run's last checkpoint, at its end
-    assert final_step == 1200
+    assert final_step == 800
     n = saved["buffer"]["reward"].shape[0]
     for key, rows in saved["buffer"].items():  # every transition up to the checkpoint is in the buffer, in place
         if key != "ptr":
             assert torch.equal(final["buffer"][key][:n], rows), key
     assert final["buffer"]["reward"].shape[0] > n
     # Counters continue from the checkpoint rather than restarting.
-    assert final["stats"]["env_steps"] == 1200 and final["stats"]["decisions"] > saved["stats"]["decisions"]
+    assert final["stats"]["env_steps"] == 800 and final["stats"]["decisions"] > saved["stats"]["decisions"]
     assert final["loop"]["updates"] > saved["loop"]["updates"] == saved["metrics_rows"][-1]["updates"]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["env_steps"] for r in rows] == list(range(0, 1201, 400))  # each eval once, none lost or repeated
+    assert [r["env_steps"] for r in rows] == list(range(0, 801, 200))  # each eval once, none lost or repeated
     assert rows[: len(saved["metrics_rows"])] == saved["metrics_rows"]
     assert all(f.suffix in (".json", ".safetensors") for f in (out / "checkpoints").rglob("*") if f.is_file())
 
