@@ -2,8 +2,8 @@
 
     lerobot-dfx report --runs=outputs/sweeps/builtin_main --out=docs/results/builtin_main
 
-Finds every run folder under --runs (a folder with metrics.jsonl and run_config.json; `lerobot-dfx sweep` makes
-them), groups them by task and method (the sweep's label, else the preset) and writes to --out:
+Finds every finished run folder under --runs (a folder with metrics.jsonl, run_config.json and summary.json;
+`lerobot-dfx sweep` makes them; unfinished runs are skipped with a warning), groups them by task and method (the sweep's label, else the preset) and writes to --out:
 
 - `<task>.png`: eval success (or return, for dense-reward tasks) vs env steps, mean and std over seeds, next to the
   success of the collected (training) episodes: what the exploration itself achieved;
@@ -19,6 +19,7 @@ points every seed of a method has, up to the smallest budget of all runs of the 
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -27,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_dfx.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 RUN_FILES = ("metrics.csv", "metrics.jsonl", "run_config.json", "summary.json", "sweep_run.json")
 
@@ -61,6 +64,9 @@ def find_runs(root: Path) -> list[RunCurve]:
     for metrics in sorted(root.rglob("metrics.jsonl")):
         folder = metrics.parent
         if not (folder / "run_config.json").is_file():
+            continue
+        if not (folder / "summary.json").is_file():  # still running, or crashed: its curve is not the budget's
+            log.warning("skipping %s: no summary.json (unfinished run)", folder)
             continue
         cfg = json.loads((folder / "run_config.json").read_text())
         record = folder / "sweep_run.json"

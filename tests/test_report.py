@@ -21,6 +21,7 @@ def write_run(folder, task, label, seed, curve, steps, collect=None, key="eval_s
     (folder / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     (folder / "run_config.json").write_text(json.dumps({"task": task, "preset": label, "seed": seed, "algo": "dsrl"}))
     (folder / "sweep_run.json").write_text(json.dumps({"label": label}))
+    (folder / "summary.json").write_text("{}")
 
 
 def test_report_tables_and_curves_from_synthetic_runs(tmp_path):
@@ -54,6 +55,9 @@ def test_report_tables_and_curves_from_synthetic_runs(tmp_path):
     assert "final eval return" in md and "env steps to 80%" in md
     assert (out / "two_route.png").stat().st_size > 10_000 and (out / "hopper.png").is_file()
     assert (out / "runs" / "two_route" / "dfexpense" / "s2" / "metrics.jsonl").is_file()
+    write_run(tmp_path / "runs" / "vanilla" / "s9", "two_route", "vanilla", 9, [0.0, 0.0], [0, 1000])
+    (tmp_path / "runs" / "vanilla" / "s9" / "summary.json").unlink()  # unfinished: left out of the report
+    assert report(ReportConfig(runs=str(tmp_path / "runs"), out=str(out)))["runs"] == 8
     (tmp_path / "empty").mkdir()
     with pytest.raises(ConfigError, match="no finetune runs"):
         report(ReportConfig(runs=str(tmp_path / "empty"), out=str(out)))
