@@ -41,7 +41,7 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.hooks import RemovableHandle
 
-from lerobot_dfx.exploration import ExplorationTerms, exploration_terms, validate_q
+from lerobot_dfx.exploration import ExplorationTerms, exploration_terms, validate_q, value_term
 
 from lerobot_dfx.errors import DfxError
 
@@ -262,7 +262,7 @@ def distributed_exploration_terms(
     if n == 0:  # no deciding agent here, yet a (zero) share of the fleet sums: q.std would warn on [0, C, K]
         v = d = q.new_empty(0, c)
     else:
-        v = q.amin(dim=-1) if value == "min" else q.mean(dim=-1)  # exploration_terms' v and d, op for op
+        v = value_term(q, value)  # exploration_terms' v and d, op for op
         d = q.std(dim=-1, correction=1)
     sums = fleet_sums(v, d, ctx, group, nonfinite=bad)
     if bad:

@@ -62,13 +62,18 @@ def validate_q(q: Tensor, value: str, normalization: str, min_agents: int = 1) -
         raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
 
 
+def value_term(q: Tensor, value: str) -> Tensor:
+    """v [N, C] from ensemble Q-values q [N, C, K]: the min (or the mean) over the K heads."""
+    return q.amin(dim=-1) if value == "min" else q.mean(dim=-1)
+
+
 def exploration_terms(q: Tensor, alpha: float, value: str = "min", normalization: str = "fleet") -> ExplorationTerms:
     validate_q(q, value, normalization)
     if not torch.isfinite(q).all():
         bad = (~torch.isfinite(q)).nonzero()[0].tolist()
         raise ValueError(f"q holds NaN or infinite Q-values (first at agent, candidate, head = {bad})")
 
-    v = q.amin(dim=-1) if value == "min" else q.mean(dim=-1)
+    v = value_term(q, value)
     d = q.std(dim=-1, correction=1)
     return interest_terms(v, d, alpha, normalization)
 

@@ -143,8 +143,3 @@ def make_explorer(interest: str, cfg: ExplorerConfig, dims: dict, n_agents: int,
 
         return Plan2ExploreExplorer(cfg, dims["obs_dim"], dims["chunk_dim"])
     raise ValueError(f"exploration.interest must be one of {INTERESTS}, got {interest!r}")
-
-
-def value_term(q: Tensor, value: str) -> Tensor:
-    """v [n, M] from the critic ensemble's q [n, M, K]: min (or mean) over heads, as DF-ExpEnse's."""
-    return q.amin(dim=-1) if value == "min" else q.mean(dim=-1)

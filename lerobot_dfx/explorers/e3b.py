@@ -23,8 +23,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from lerobot_dfx.exploration import ExplorationTerms, interest_terms
-from lerobot_dfx.explorers import ExplorerConfig, TransitionMemory, value_term
+from lerobot_dfx.exploration import ExplorationTerms, interest_terms, value_term
+from lerobot_dfx.explorers import ExplorerConfig, TransitionMemory
 from lerobot_dfx.explorers.encoders import FrozenImageEncoder
 from lerobot_dfx.networks import mlp
 

@@ -13,8 +13,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
-from lerobot_dfx.exploration import ExplorationTerms, interest_terms
-from lerobot_dfx.explorers import ExplorerConfig, TransitionMemory, value_term
+from lerobot_dfx.exploration import ExplorationTerms, interest_terms, value_term
+from lerobot_dfx.explorers import ExplorerConfig, TransitionMemory
 from lerobot_dfx.networks import EnsembleMLP
 
 
