@@ -56,7 +56,7 @@ def _parses_as_yaml(value: str) -> bool:
 
 
 def _demos(argv):
-    from lerobot_dfx.demos import DemosConfig, record_demos
+    from lerobot_dfx.commands.demos import DemosConfig, record_demos
 
     cfg = _parse(DemosConfig, argv, "lerobot-dfx demos")
     summary = record_demos(cfg)
@@ -64,7 +64,7 @@ def _demos(argv):
 
 
 def _import_robomimic(argv):
-    from lerobot_dfx.robomimic_import import RobomimicImportConfig, import_robomimic
+    from lerobot_dfx.commands.import_robomimic import RobomimicImportConfig, import_robomimic
 
     cfg = _parse(RobomimicImportConfig, argv, "lerobot-dfx import-robomimic")
     summary = import_robomimic(cfg)
@@ -72,7 +72,7 @@ def _import_robomimic(argv):
 
 
 def _pretrain(argv):
-    from lerobot_dfx.pretrain import PretrainConfig, pretrain
+    from lerobot_dfx.commands.pretrain import PretrainConfig, pretrain
 
     cfg = _parse(PretrainConfig, argv, "lerobot-dfx pretrain")
     summary = pretrain(cfg)
@@ -82,7 +82,7 @@ def _pretrain(argv):
 
 
 def _eval(argv):
-    from lerobot_dfx.evaluate import EvalConfig, evaluate, format_report
+    from lerobot_dfx.commands.evaluate import EvalConfig, evaluate, format_report
 
     cfg = _parse(EvalConfig, argv, "lerobot-dfx eval")
     report = evaluate(cfg)
@@ -92,7 +92,7 @@ def _eval(argv):
 
 
 def _finetune(argv):
-    from lerobot_dfx.finetune import FinetuneConfig, finetune
+    from lerobot_dfx.commands.finetune import FinetuneConfig, finetune
 
     cfg = _parse(FinetuneConfig, argv, "lerobot-dfx finetune")
     summary = finetune(cfg)
@@ -106,7 +106,7 @@ def _finetune(argv):
 
 
 def _push(argv):
-    from lerobot_dfx.hub import PushConfig, files_to_upload, push
+    from lerobot_dfx.hub.push import PushConfig, files_to_upload, push
 
     cfg = _parse(PushConfig, argv, "lerobot-dfx push")
     url = push(cfg)
@@ -114,7 +114,7 @@ def _push(argv):
 
 
 def _sweep(argv):
-    from lerobot_dfx.sweep import SweepConfig, sweep
+    from lerobot_dfx.commands.sweep import SweepConfig, sweep
 
     cfg = _parse(SweepConfig, argv, "lerobot-dfx sweep")
     summary = sweep(cfg)
@@ -125,7 +125,7 @@ def _sweep(argv):
 
 
 def _report(argv):
-    from lerobot_dfx.report import ReportConfig, report
+    from lerobot_dfx.commands.report import ReportConfig, report
 
     cfg = _parse(ReportConfig, argv, "lerobot-dfx report")
     summary = report(cfg)

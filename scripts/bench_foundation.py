@@ -17,7 +17,7 @@ import torch
 
 
 def make_base(path: str | None, steps: int | None):
-    from lerobot_dfx.base import FrozenBase
+    from lerobot_dfx.policies.frozen_base import FrozenBase
 
     if path and Path(path).is_dir():
         return FrozenBase.from_pretrained(path, num_inference_steps=steps), path
@@ -25,7 +25,7 @@ def make_base(path: str | None, steps: int | None):
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
     from lerobot.processor import make_default_pre_post_processors
 
-    from lerobot_dfx.pretrain import PretrainConfig, build_policy_config
+    from lerobot_dfx.commands.pretrain import PretrainConfig, build_policy_config
 
     feats = {k: {"dtype": "float32", "shape": (4,), "names": None} for k in ("observation.state", "observation.environment_state")}
     feats["action"] = {"dtype": "float32", "shape": (2,), "names": None}

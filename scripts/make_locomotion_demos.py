@@ -7,7 +7,7 @@
 The expert is trained on the flat env (`gym.make("Hopper-v5")`) and saved to <output_dir>/expert/<algo>_<task>.zip;
 the demos are recorded through `lerobot_dfx.envs.make_env(task)` with the deterministic expert action plus
 N(0, action_noise^2) Gaussian noise (clipped to the bounds). A JSON summary is printed and written to
-<output_dir>/locomotion_demos_summary.json. See lerobot_dfx/locomotion_demos.py and docs/zoo_locomotion.md.
+<output_dir>/locomotion_demos_summary.json. See lerobot_dfx/datasets/locomotion_demos.py and docs/zoo_locomotion.md.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import sys
 
 
 def parse_args(argv=None):
-    from lerobot_dfx.locomotion_demos import TASK_ENV_IDS, LocomotionDemosConfig
+    from lerobot_dfx.datasets.locomotion_demos import TASK_ENV_IDS, LocomotionDemosConfig
 
     d = LocomotionDemosConfig()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     import torch
 
     from lerobot_dfx.errors import ConfigError
-    from lerobot_dfx.locomotion_demos import LocomotionDemosConfig, make_locomotion_demos
+    from lerobot_dfx.datasets.locomotion_demos import LocomotionDemosConfig, make_locomotion_demos
 
     torch.set_num_threads(args.torch_threads)
     cfg = LocomotionDemosConfig(

@@ -18,7 +18,7 @@ TINY_MODEL = dict(down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=8)
 
 
 def tiny_pretrain(dataset_root: Path, out: Path, model_type: str = "diffusion", steps: int = 30):
-    from lerobot_dfx.pretrain import DatasetConfig, ModelConfig, PretrainConfig, pretrain
+    from lerobot_dfx.commands.pretrain import DatasetConfig, ModelConfig, PretrainConfig, pretrain
 
     cfg = PretrainConfig(
         dataset=DatasetConfig(repo_id="local/test", root=str(dataset_root)),
@@ -31,7 +31,7 @@ def tiny_pretrain(dataset_root: Path, out: Path, model_type: str = "diffusion", 
 
 @pytest.fixture(scope="session")
 def demo_dataset(tmp_path_factory) -> Path:
-    from lerobot_dfx.demos import DemosConfig, record_demos
+    from lerobot_dfx.commands.demos import DemosConfig, record_demos
 
     root = tmp_path_factory.mktemp("demos") / "two_route"
     record_demos(DemosConfig(num_episodes=6, output_dir=str(root), repo_id="local/test", seed=3), progress=False)
@@ -50,7 +50,7 @@ def tiny_flow_dir(demo_dataset, tmp_path_factory) -> Path:
 
 @pytest.fixture()
 def tiny_base(tiny_base_dir):
-    from lerobot_dfx.base import FrozenBase
+    from lerobot_dfx.policies.frozen_base import FrozenBase
 
     return FrozenBase.from_pretrained(tiny_base_dir)
 
@@ -71,7 +71,7 @@ def untrained_base(task: str, out: Path, stats_steps: int = 48, seed: int = 0, *
     from lerobot.processor import make_default_pre_post_processors
 
     from lerobot_dfx.envs import make_env
-    from lerobot_dfx.pretrain import ModelConfig, PretrainConfig, build_policy_config
+    from lerobot_dfx.commands.pretrain import ModelConfig, PretrainConfig, build_policy_config
 
     env = make_env(task, **env_kwargs)
     env.action_space.seed(seed)

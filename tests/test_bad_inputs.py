@@ -285,8 +285,8 @@ def test_resfit_demos_with_another_action_shape(base_dir, three_dim_action_demos
 
 def test_demo_dataset_check_names_the_dataset(base_dir, three_dim_action_demos):
     # The check the finetune.py fix above calls, on its own.
-    from lerobot_dfx.base import FrozenBase
-    from lerobot_dfx.data import check_dataset_fits_base, load_dataset
+    from lerobot_dfx.policies.frozen_base import FrozenBase
+    from lerobot_dfx.datasets.lerobot_dataset import check_dataset_fits_base, load_dataset
     from lerobot_dfx.errors import FeatureMismatchError
 
     with pytest.raises(FeatureMismatchError, match=r"demo dataset .*act3_demos does not fit the base: action: the base "

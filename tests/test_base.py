@@ -7,7 +7,7 @@ import pytest
 import torch
 from conftest import random_history
 
-from lerobot_dfx.base import FrozenBase, ObservationHistory
+from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 
 
 def test_same_noise_gives_bitwise_identical_chunk(tiny_base):
@@ -45,7 +45,7 @@ def test_checkpoint_saved_with_ddpm_loads_and_samples_with_ddim(tmp_path, demo_d
     from lerobot.processor import make_default_pre_post_processors
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     ds = load_dataset("local/test", str(demo_dataset))
     feats = dataset_to_policy_features(ds.meta.features)

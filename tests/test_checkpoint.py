@@ -13,8 +13,8 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
-from lerobot_dfx.buffer import FIELDS, ReplayBuffer
-from lerobot_dfx.checkpoint import (
+from lerobot_dfx.rl.buffer import FIELDS, ReplayBuffer
+from lerobot_dfx.rl.checkpoint import (
     CheckpointError,
     agent_state,
     flatten_state,

@@ -7,11 +7,11 @@ from pathlib import Path
 import draccus
 import pytest
 
-from lerobot_dfx.demos import DemosConfig
+from lerobot_dfx.commands.demos import DemosConfig
 from lerobot_dfx.envs import TASKS
-from lerobot_dfx.evaluate import EvalConfig
-from lerobot_dfx.finetune import FinetuneConfig
-from lerobot_dfx.pretrain import PretrainConfig
+from lerobot_dfx.commands.evaluate import EvalConfig
+from lerobot_dfx.commands.finetune import FinetuneConfig
+from lerobot_dfx.commands.pretrain import PretrainConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 KINDS = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "finetune": FinetuneConfig}
@@ -28,7 +28,7 @@ def config_class(path: Path):
 @pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.yaml")), ids=lambda p: str(p.relative_to(CONFIGS)))
 def test_config_file_parses(path):
     if path.parent.name == "experiments":  # a sweep: every one of its runs parses and validates as a finetune
-        from lerobot_dfx.sweep import expand, load_experiment
+        from lerobot_dfx.commands.sweep import expand, load_experiment
 
         for run in expand(load_experiment(path)):
             draccus.parse(FinetuneConfig, args=run.args[1:]).validate()

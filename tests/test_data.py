@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_dfx.data import ChunkWindows, load_dataset
+from lerobot_dfx.datasets.lerobot_dataset import ChunkWindows, load_dataset
 
 
 def test_windows_match_lerobot_delta_timestamps(demo_dataset):

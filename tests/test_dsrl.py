@@ -8,7 +8,7 @@ import torch
 from torch.distributions import AffineTransform, Normal, TanhTransform, TransformedDistribution
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent, NoiseActor
-from lerobot_dfx.finetuned import agent_dims
+from lerobot_dfx.policies.finetuned import agent_dims
 
 
 def test_actor_log_prob_is_the_change_of_variables_of_b_tanh_u():

@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from lerobot_dfx.base import FrozenBase
+from lerobot_dfx.policies.frozen_base import FrozenBase
 from lerobot_dfx.errors import CheckpointError, DatasetError, FeatureMismatchError
 
 
@@ -89,14 +89,14 @@ def test_hub_id_loads_from_the_offline_cache(tiny_base_dir, tmp_path, monkeypatc
 
 
 def test_dataset_folder_missing(tmp_path):
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     with pytest.raises(DatasetError, match="does not exist"):
         load_dataset("local/x", str(tmp_path / "none"))
 
 
 def test_dataset_folder_not_a_lerobot_dataset(tmp_path):
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     (tmp_path / "data.csv").write_text("a,b\n1,2\n")
     with pytest.raises(DatasetError, match="meta/info.json is missing"):
@@ -106,7 +106,7 @@ def test_dataset_folder_not_a_lerobot_dataset(tmp_path):
 def test_empty_dataset(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     feats = {k: {"dtype": "float32", "shape": (4,), "names": None} for k in ("observation.state", "observation.environment_state")}
     feats["action"] = {"dtype": "float32", "shape": (2,), "names": None}
@@ -120,7 +120,7 @@ def test_dataset_without_needed_features_lists_what_it_has(tmp_path):
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     feats = {"observation.state": {"dtype": "float32", "shape": (4,), "names": None},
              "action": {"dtype": "float32", "shape": (2,), "names": None}}
@@ -134,7 +134,7 @@ def test_dataset_without_needed_features_lists_what_it_has(tmp_path):
 
 
 def test_corrupted_dataset_metadata(demo_dataset, tmp_path):
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     bad = tmp_path / "bad"
     shutil.copytree(demo_dataset, bad)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lerobot_dfx.exploration import (
+from lerobot_dfx.exploration.scoring import (
     CandidateSpec,
     exploration_terms,
     propose_noises,

@@ -82,8 +82,8 @@ def test_the_vector_env_resets_a_faulted_env_and_reports_the_final_info(flaky_ta
 def test_finetune_and_eval_count_faults_and_run_to_the_end(tiny_base_dir, tmp_path, flaky_task, mode):
     import json
 
-    from lerobot_dfx.evaluate import EvalConfig, evaluate
-    from lerobot_dfx.finetune import FinetuneConfig, finetune
+    from lerobot_dfx.commands.evaluate import EvalConfig, evaluate
+    from lerobot_dfx.commands.finetune import FinetuneConfig, finetune
 
     TASKS[flaky_task] = TaskSpec(flaky_task, lambda render_mode=None, **kw: FlakyTwoRoute(mode=mode, fail_at=10),
                                  20, "test", "faults")

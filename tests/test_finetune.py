@@ -8,7 +8,7 @@ import json
 import pytest
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.finetune import PRESETS, FinetuneConfig
+from lerobot_dfx.commands.finetune import PRESETS, FinetuneConfig
 
 
 def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):

@@ -12,8 +12,8 @@ from safetensors.torch import load_file, save_file
 from conftest import random_history, untrained_base
 from lerobot_dfx.agents.dsrl import DSRLConfig
 from lerobot_dfx.agents.resfit import ResFiTConfig
-from lerobot_dfx.base import FrozenBase
-from lerobot_dfx.finetuned import (FinetunedPolicy, agent_dims, is_finetuned_dir, load_finetuned, make_agent,
+from lerobot_dfx.policies.frozen_base import FrozenBase
+from lerobot_dfx.policies.finetuned import (FinetunedPolicy, agent_dims, is_finetuned_dir, load_finetuned, make_agent,
                                    save_finetuned)
 from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedConfig, DfxFinetunedPolicy
 

@@ -1,4 +1,4 @@
-"""`lerobot-dfx push` / `lerobot_dfx.hub`, tested at the huggingface_hub boundary (no network)."""
+"""`lerobot-dfx push` / `lerobot_dfx.hub.push`, tested at the huggingface_hub boundary (no network)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import httpx
 import pytest
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.hub import ALLOW_PATTERNS, HubError, files_to_upload, push_folder
+from lerobot_dfx.hub.push import ALLOW_PATTERNS, HubError, files_to_upload, push_folder
 
 SECRET = "hf_secret_token_never_shown"
 
@@ -134,7 +134,7 @@ def test_offline_mode_and_bad_arguments(folder, monkeypatch, tmp_path):
 
 
 def test_push_to_finetuned_is_the_library_entry(folder, monkeypatch):
-    from lerobot_dfx.finetuned import push_to_finetuned
+    from lerobot_dfx.policies.finetuned import push_to_finetuned
 
     monkeypatch.setattr("huggingface_hub.get_token", lambda: SECRET)
     api = FakeApi()

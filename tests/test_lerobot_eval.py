@@ -34,8 +34,8 @@ def test_lerobot_eval_runs_a_finetuned_pusht_policy(algo, tmp_path):
     if not LEROBOT_EVAL.is_file():
         pytest.skip(f"{LEROBOT_EVAL} not installed")
     from lerobot_dfx.agents.dsrl import DSRLConfig
-    from lerobot_dfx.base import FrozenBase
-    from lerobot_dfx.finetuned import agent_dims, make_agent, save_finetuned
+    from lerobot_dfx.policies.frozen_base import FrozenBase
+    from lerobot_dfx.policies.finetuned import agent_dims, make_agent, save_finetuned
 
     base_dir = untrained_base("pusht", tmp_path / "base", stats_steps=8)
     base = FrozenBase.from_pretrained(base_dir, num_inference_steps=2)

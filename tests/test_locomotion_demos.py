@@ -12,7 +12,7 @@ pytest.importorskip("mujoco")
 
 from conftest import tiny_pretrain  # noqa: E402
 
-from lerobot_dfx.locomotion_demos import SUMMARY_NAME, LocomotionDemosConfig, make_locomotion_demos  # noqa: E402
+from lerobot_dfx.datasets.locomotion_demos import SUMMARY_NAME, LocomotionDemosConfig, make_locomotion_demos  # noqa: E402
 
 
 def _tiny(out, **kw):
@@ -27,7 +27,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_dataset_matches_summary_and_trains(tiny_run, tmp_path):
-    from lerobot_dfx.data import load_dataset
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
 
     out, summary = tiny_run
     assert (out / "expert" / "sac_hopper.zip").is_file()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_dfx.networks import EnsembleMLP
+from lerobot_dfx.agents.networks import EnsembleMLP
 
 
 def test_batched_ensemble_equals_each_head_as_a_separate_mlp():

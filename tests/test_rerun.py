@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.collector import Decision, FleetCollector
+from lerobot_dfx.rl.collector import Decision, FleetCollector
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.exploration import exploration_terms
+from lerobot_dfx.exploration.scoring import exploration_terms
 from lerobot_dfx.viz.rerun_stream import TERMS, RerunConfig, RerunStream
 
 from test_finetune import tiny_args

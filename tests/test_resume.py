@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from lerobot_dfx.checkpoint import load_latest_checkpoint
+from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
 from lerobot_dfx.cli import main
 from test_finetune import tiny_args
 

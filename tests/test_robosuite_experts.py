@@ -86,7 +86,7 @@ def test_lift_expert_has_two_grasp_yaws_90_degrees_apart():
 def test_record_demos_on_lift_writes_a_lerobot_dataset(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_dfx.demos import DemosConfig, record_demos
+    from lerobot_dfx.commands.demos import DemosConfig, record_demos
 
     root = tmp_path / "robomimic_lift"
     summary = record_demos(

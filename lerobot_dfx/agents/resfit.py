@@ -11,7 +11,7 @@ action space; the executed chunk is a = clip(a_base + r, -1, 1) with the residua
          a' = clip(a_base' + pi_targ(s', a_base') + clip(eps, -c, c), -1, 1),  eps ~ N(0, target_noise_std)
     pi:  max_theta E[mean_k Q_phi_k(s, clip(a_base + pi_theta(s, a_base), -1, 1))]      (after the critic warm-up)
 
-One decision executes one chunk, so gamma and n count decisions (see `lerobot_dfx.nstep`). The residual acts on the
+One decision executes one chunk, so gamma and n count decisions (see `lerobot_dfx.rl.nstep`). The residual acts on the
 whole chunk (DF-ExpEnse's candidates are chunks); the reference acts per step.
 """
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_dfx.exploration import CandidateSpec
-from lerobot_dfx.networks import EnsembleMLP, mlp
+from lerobot_dfx.exploration.scoring import CandidateSpec
+from lerobot_dfx.agents.networks import EnsembleMLP, mlp
 
 
 @dataclass

@@ -469,7 +469,7 @@ def attach_collector(stream: RerunStream, collector) -> None:
     """Stream a FleetCollector's decisions, executed actions and episode ends (sets its on_decision / on_step)."""
     if not stream.enabled:
         return
-    from lerobot_dfx.rollout import final_info_value
+    from lerobot_dfx.rl.rollout import final_info_value
 
     def on_decision(decision):
         hist = collector.history.get()

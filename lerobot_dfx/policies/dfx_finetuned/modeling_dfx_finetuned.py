@@ -52,7 +52,7 @@ def resolve_folder(path_or_repo_id: str | os.PathLike, revision: str | None = No
     path = Path(path_or_repo_id).expanduser()
     if path.is_dir():
         return path
-    from lerobot_dfx.base import _HUB_ID
+    from lerobot_dfx.policies.frozen_base import _HUB_ID
 
     if not _HUB_ID.fullmatch(str(path_or_repo_id)) or str(path_or_repo_id).startswith("."):
         raise CheckpointError(f"policy folder {str(path_or_repo_id)!r} does not exist (nor is it a hub id "
@@ -76,7 +76,7 @@ def resolve_folder(path_or_repo_id: str | os.PathLike, revision: str | None = No
 
 
 def resolve_base_dir(config: DfxFinetunedConfig, folder: Path | None) -> Path:
-    from lerobot_dfx.base import resolve_pretrained
+    from lerobot_dfx.policies.frozen_base import resolve_pretrained
 
     if folder is not None and not Path(config.base_path).is_absolute() and (folder / config.base_path).is_dir():
         return folder / config.base_path
@@ -125,7 +125,7 @@ class DfxFinetunedPolicy(PreTrainedPolicy):
         from lerobot.configs import PreTrainedConfig
         from safetensors.torch import load_file
 
-        from lerobot_dfx.base import FrozenBase
+        from lerobot_dfx.policies.frozen_base import FrozenBase
 
         folder = resolve_folder(pretrained_name_or_path, revision, **kwargs)
         if config is None:

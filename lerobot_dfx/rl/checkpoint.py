@@ -30,7 +30,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from lerobot_dfx.buffer import FIELDS, ReplayBuffer
+from lerobot_dfx.rl.buffer import FIELDS, ReplayBuffer
 from lerobot_dfx.errors import CheckpointError
 
 __all__ = [
@@ -39,7 +39,7 @@ __all__ = [
     "set_generator_state",
 ]
 
-FORMAT = "lerobot_dfx.checkpoint/1"
+FORMAT = "lerobot_dfx.rl.checkpoint/1"
 TENSORS_FILE, META_FILE, LATEST_FILE = "state.safetensors", "state.json", "latest.json"
 LEFTOVER_MARK = ".tmp-"
 STEP_DIR = re.compile(r"^step_(\d{9,})$")

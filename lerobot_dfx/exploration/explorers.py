@@ -2,7 +2,7 @@
 
 DF-ExpEnse scores each candidate chunk with the critic ensemble it trains anyway. The baselines score the *same*
 M candidates (p of them BC-SR) with extra learned models, and go through the same normalization and selection
-(`lerobot_dfx.exploration.interest_terms`), so only the exploration term differs:
+(`lerobot_dfx.exploration.scoring.interest_terms`), so only the exploration term differs:
 
     E3B:          e = v_bar + alpha * b_bar,   b = phi(s'_hat)^T C^-1 phi(s'_hat),  phi(s'_hat) = g(phi(s), a)
     Plan2Explore: e = d_bar,                   d = mean over dims of Var_j[g_j(s, a)]
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_dfx.exploration import ExplorationTerms
+from lerobot_dfx.exploration.scoring import ExplorationTerms
 
 INTERESTS = ("ensemble", "e3b", "plan2explore")
 
@@ -133,13 +133,13 @@ def make_explorer(interest: str, cfg: ExplorerConfig, dims: dict, n_agents: int,
     if interest == "ensemble":
         return None
     if interest == "e3b":
-        from lerobot_dfx.explorers.e3b import E3BExplorer
-        from lerobot_dfx.explorers.encoders import make_encoder
+        from lerobot_dfx.exploration.e3b import E3BExplorer
+        from lerobot_dfx.exploration.encoders import make_encoder
 
         encoder = make_encoder(cfg, observation_space)
         return E3BExplorer(cfg, dims["obs_dim"], dims["chunk_dim"], n_agents, encoder)
     if interest == "plan2explore":
-        from lerobot_dfx.explorers.plan2explore import Plan2ExploreExplorer
+        from lerobot_dfx.exploration.plan2explore import Plan2ExploreExplorer
 
         return Plan2ExploreExplorer(cfg, dims["obs_dim"], dims["chunk_dim"])
     raise ValueError(f"exploration.interest must be one of {INTERESTS}, got {interest!r}")

@@ -29,13 +29,13 @@ from tqdm import tqdm
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
-from lerobot_dfx.buffer import ReplayBuffer
-from lerobot_dfx.collector import ExplorationConfig, FleetCollector
-from lerobot_dfx.nstep import NStepAccumulator
+from lerobot_dfx.rl.buffer import ReplayBuffer
+from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
+from lerobot_dfx.rl.nstep import NStepAccumulator
 from lerobot_dfx.errors import CheckpointError, ConfigError
-from lerobot_dfx.evaluate import PolicyRef, env_feature_shapes
-from lerobot_dfx.explorers import ExplorerConfig, make_explorer
-from lerobot_dfx.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
+from lerobot_dfx.commands.evaluate import PolicyRef, env_feature_shapes
+from lerobot_dfx.exploration.explorers import ExplorerConfig, make_explorer
+from lerobot_dfx.commands.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
 from lerobot_dfx.utils import seed_everything
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector
 
@@ -134,7 +134,7 @@ class FinetuneConfig:
     overwrite: bool = False
     # Write a checkpoint (actor, critics, targets, optimizers, temperature, replay buffer, RNG states, counters) every
     # this many env steps, at the evaluation at or after it, and at the end; 0: never. Atomic: a crash leaves the
-    # previous checkpoint intact (lerobot_dfx/checkpoint.py).
+    # previous checkpoint intact (lerobot_dfx/rl/checkpoint.py).
     checkpoint_every: int = 4_000
     # Continue the run in output_dir from its latest checkpoint (the config must match the run's, except
     # total_env_steps, which may grow); without a checkpoint the run starts from scratch. Episodes in flight at
@@ -222,7 +222,7 @@ class FinetuneConfig:
 
 def ensure_builtin_base(cfg: FinetuneConfig) -> None:
     if cfg.base.path == BUILTIN_BASE and cfg.task == "two_route" and not Path(BUILTIN_BASE, "model.safetensors").is_file():
-        from lerobot_dfx.pretrain import PretrainConfig, pretrain
+        from lerobot_dfx.commands.pretrain import PretrainConfig, pretrain
 
         log.info("built-in base missing: pretraining it into %s (cached for later runs)", BUILTIN_BASE)
         pretrain(PretrainConfig(output_dir=BUILTIN_BASE, overwrite=True))
@@ -266,15 +266,15 @@ class MetricsLog:
 
 def evaluate_policy(policy, venv, episodes: int, seed: int) -> dict:
     """Exploration off: the finetuned policy as it would be deployed, on a vector env kept across evaluations."""
-    from lerobot_dfx.rollout import run_episodes, summarize
+    from lerobot_dfx.rl.rollout import run_episodes, summarize
 
     return summarize(run_episodes(policy, venv, episodes, seed=seed, obs_keys=tuple(policy.base.observation_keys)))
 
 
 def load_demo_replay(cfg: FinetuneConfig, base):
     """The demo dataset as n-step rows for ResFiT's offline half of each batch."""
-    from lerobot_dfx.data import check_dataset_fits_base, load_dataset
-    from lerobot_dfx.offline import demo_replay
+    from lerobot_dfx.datasets.lerobot_dataset import check_dataset_fits_base, load_dataset
+    from lerobot_dfx.rl.offline import demo_replay
 
     dataset = load_dataset(cfg.demos.repo_id, cfg.demos.root)
     check_dataset_fits_base(dataset, base, "demo dataset (--demos.root)")
@@ -318,7 +318,7 @@ class LoopState:
 def prepare_run_dir(cfg: FinetuneConfig, out: Path, ckpt_dir: Path) -> bool:
     """Check the run folder (rank 0 of a distributed fleet); True when an old run there is to be replaced. The
     caller deletes it only once the new run's base, envs and data have loaded: a bad new run keeps the old one."""
-    from lerobot_dfx.checkpoint import has_checkpoint
+    from lerobot_dfx.rl.checkpoint import has_checkpoint
 
     if cfg.resume and out.is_dir():
         if has_checkpoint(ckpt_dir):
@@ -350,7 +350,7 @@ def stop_cleanly_on_sigterm(ctx) -> None:
     """torchrun stops the surviving shards with SIGTERM when one dies: say so, instead of dying silently."""
     import signal
 
-    from lerobot_dfx.distributed import FleetError
+    from lerobot_dfx.rl.distributed import FleetError
 
     def handler(signum, frame):
         raise FleetError(f"rank {ctx.rank} of {ctx.world_size} was stopped by its launcher (SIGTERM), as torchrun does "
@@ -362,8 +362,8 @@ def stop_cleanly_on_sigterm(ctx) -> None:
 
 def fleet_lost(ctx, err: Exception, steps: int, ckpt_dir: Path) -> Exception:
     """The error a shard raises when a collective fails: another shard died (or the network went)."""
-    from lerobot_dfx.checkpoint import has_checkpoint
-    from lerobot_dfx.distributed import FleetError
+    from lerobot_dfx.rl.checkpoint import has_checkpoint
+    from lerobot_dfx.rl.distributed import FleetError
 
     where = f"its checkpoints are in {ckpt_dir / 'checkpoints'}" if has_checkpoint(ckpt_dir) else "it has no checkpoint yet"
     return FleetError(f"rank {ctx.rank} of {ctx.world_size} lost the fleet at {steps} env steps (another shard died "
@@ -373,7 +373,7 @@ def fleet_lost(ctx, err: Exception, steps: int, ckpt_dir: Path) -> Exception:
 
 def learner_state(agent, explorer, buffer, nstep, collector, policy, generator, loop: LoopState, rows, wall) -> dict:
     """Everything a resumed run needs to continue learning exactly where this one stood (see LoopState)."""
-    from lerobot_dfx.checkpoint import agent_state, generator_state, rng_state
+    from lerobot_dfx.rl.checkpoint import agent_state, generator_state, rng_state
 
     return {
         "agent": agent_state(agent),
@@ -392,8 +392,8 @@ def learner_state(agent, explorer, buffer, nstep, collector, policy, generator, 
 def restore_learner(state, agent, explorer, buffer, collector, policy, generator) -> LoopState:
     """Load `learner_state` back. N-step windows that were pending enter the buffer as cut windows (fewer than n
     decisions, bootstrapping from their last next_obs): their episodes do not continue after a resume."""
-    from lerobot_dfx.checkpoint import load_agent_state, load_buffer_state, set_generator_state, set_rng_state
-    from lerobot_dfx.collector import CollectorStats
+    from lerobot_dfx.rl.checkpoint import load_agent_state, load_buffer_state, set_generator_state, set_rng_state
+    from lerobot_dfx.rl.collector import CollectorStats
 
     load_agent_state(agent, state["agent"])
     if explorer is not None:
@@ -414,12 +414,12 @@ def restore_learner(state, agent, explorer, buffer, collector, policy, generator
 def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     exploration = cfg.validate()
     if cfg.push_to_hub:  # fail now, not after training, when there is no token
-        from lerobot_dfx.hub import resolve_token
+        from lerobot_dfx.hub.push import resolve_token
 
         resolve_token()
     cfg.rerun.validate()
-    from lerobot_dfx.checkpoint import load_latest_checkpoint
-    from lerobot_dfx.distributed import DistributedContext
+    from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
+    from lerobot_dfx.rl.distributed import DistributedContext
 
     try:  # a single process unless launched by torchrun (WORLD_SIZE > 1)
         ctx = DistributedContext.from_env(device=cfg.device, cluster_size=cfg.cluster_size or None)
@@ -457,10 +457,10 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     seed_everything(cfg.seed)  # the same on every shard: one learner, initialized alike
     shard_seed = cfg.seed + 1000 * ctx.rank  # each shard's own envs, candidate noises and replay sampling
 
-    from lerobot_dfx.base import FrozenBase
-    from lerobot_dfx.checkpoint import save_checkpoint
+    from lerobot_dfx.policies.frozen_base import FrozenBase
+    from lerobot_dfx.rl.checkpoint import save_checkpoint
     from lerobot_dfx.envs import get_task, make_vector_env
-    from lerobot_dfx.finetuned import FinetunedPolicy, agent_dims, make_agent, save_finetuned
+    from lerobot_dfx.policies.finetuned import FinetunedPolicy, agent_dims, make_agent, save_finetuned
 
     base = FrozenBase.from_pretrained(cfg.base.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device,
                                       revision=cfg.base.revision)
@@ -480,7 +480,7 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
         shutil.rmtree(out)
     explorer = make_explorer(exploration.interest, cfg.explorer, dims, cfg.n_envs, venv.single_observation_space)
     if ctx.world_size > 1:  # synchronous data-parallel learning: one agent, averaged gradients (docs/distributed.md)
-        from lerobot_dfx.distributed import broadcast_module_, synchronize_optimizer_
+        from lerobot_dfx.rl.distributed import broadcast_module_, synchronize_optimizer_
 
         broadcast_module_(agent, ctx)
         for optimizer in (v for v in vars(agent).values() if isinstance(v, torch.optim.Optimizer)):
@@ -592,7 +592,7 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     if world > 1:
         ctx.barrier()
     if cfg.push_to_hub:
-        from lerobot_dfx.finetuned import push_to_finetuned
+        from lerobot_dfx.policies.finetuned import push_to_finetuned
 
         summary["hub_url"] = push_to_finetuned(out, cfg.repo_id, private=cfg.private)
         log.info("pushed %s to %s", out, summary["hub_url"])

@@ -46,7 +46,7 @@ class EvalConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
         if self.n_envs < 1:
             raise ConfigError(f"n_envs must be >= 1, got {self.n_envs}")
-        from lerobot_dfx.base import check_device, check_inference_steps
+        from lerobot_dfx.policies.frozen_base import check_device, check_inference_steps
         from lerobot_dfx.envs import get_task
 
         get_task(self.task)
@@ -66,10 +66,10 @@ def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...
 def evaluate(cfg: EvalConfig) -> dict:
     cfg.validate()
     cfg.rerun.validate()
-    from lerobot_dfx.base import FrozenBase
+    from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.envs import make_vector_env
-    from lerobot_dfx.finetuned import is_finetuned_dir, load_finetuned
-    from lerobot_dfx.rollout import BasePolicy, run_episodes, summarize
+    from lerobot_dfx.policies.finetuned import is_finetuned_dir, load_finetuned
+    from lerobot_dfx.rl.rollout import BasePolicy, run_episodes, summarize
 
     if is_finetuned_dir(cfg.policy.path):  # a `lerobot-dfx finetune` run: actor -> base, exploration off
         policy = load_finetuned(cfg.policy.path, device=cfg.device, num_inference_steps=cfg.num_inference_steps,

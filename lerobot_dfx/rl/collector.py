@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_dfx.base import FrozenBase, ObservationHistory
-from lerobot_dfx.exploration import (
+from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
+from lerobot_dfx.exploration.scoring import (
     NORMALIZATIONS,
     SELECTIONS,
     VALUES,
@@ -28,8 +28,8 @@ from lerobot_dfx.exploration import (
     exploration_terms,
     select_candidates,
 )
-from lerobot_dfx.explorers import INTERESTS
-from lerobot_dfx.rollout import final_info_value
+from lerobot_dfx.exploration.explorers import INTERESTS
+from lerobot_dfx.rl.rollout import final_info_value
 
 
 @dataclass
@@ -47,7 +47,7 @@ class ExplorationConfig:
     selection: str = "argmax"
     temperature: float = 1.0
     # What scores the candidates: 'ensemble' (the critic ensemble: DF-ExpEnse, Max-Q) or one of the baselines that
-    # choose among the same candidates with their own models, 'e3b' or 'plan2explore' (lerobot_dfx.explorers).
+    # choose among the same candidates with their own models, 'e3b' or 'plan2explore' (lerobot_dfx.exploration.explorers).
     interest: str = "ensemble"
 
     def __post_init__(self):
@@ -106,9 +106,9 @@ class FleetCollector:
     def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0, explorer=None,
                  ctx=None):
         self.venv, self.base, self.agent, self.cfg = venv, base, agent, exploration
-        # A baseline's models scoring the candidates instead of the ensemble (see lerobot_dfx.explorers), or None.
+        # A baseline's models scoring the candidates instead of the ensemble (see lerobot_dfx.exploration.explorers), or None.
         self.explorer = explorer
-        # A shard of a distributed fleet (lerobot_dfx.distributed.DistributedContext), or None: one process. With
+        # A shard of a distributed fleet (lerobot_dfx.rl.distributed.DistributedContext), or None: one process. With
         # fleet normalization the shards' statistics are all-reduced at every env step, deciding agents or not.
         self.ctx = ctx if ctx is not None and ctx.world_size > 1 else None
         self.fleet_collective = (self.ctx is not None and exploration.scored and exploration.normalization == "fleet")
@@ -142,7 +142,7 @@ class FleetCollector:
     def _terms(self, q: Tensor):
         cfg = self.cfg
         if self.fleet_collective:
-            from lerobot_dfx.distributed import distributed_exploration_terms
+            from lerobot_dfx.rl.distributed import distributed_exploration_terms
 
             return distributed_exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization, self.ctx)
         return exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
@@ -224,7 +224,7 @@ class FleetCollector:
                 "terminal": torch.as_tensor(terminated[finished]),
                 "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished]),
                 "executed": torch.as_tensor(self.step_in_chunk[finished].copy()),
-                "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.nstep)
+                "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.rl.nstep)
                 "agent": torch.as_tensor(finished),
             }
             if self.explorer is not None:

@@ -206,7 +206,7 @@ def _read_file(cfg: RobomimicImportConfig, expected_env: str) -> tuple[list[str]
 
 
 def robomimic_features(state_dim: int, env_state_dim: int, action_dim: int) -> dict:
-    """LeRobot features of an import (the same keys and dtypes as `lerobot_dfx.demos.dataset_features`)."""
+    """LeRobot features of an import (the same keys and dtypes as `lerobot_dfx.commands.demos.dataset_features`)."""
     return {
         OBS_STATE: {"dtype": "float32", "shape": (state_dim,), "names": None},
         OBS_ENV_STATE: {"dtype": "float32", "shape": (env_state_dim,), "names": None},

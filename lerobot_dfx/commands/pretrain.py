@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from lerobot_dfx.data import ACTION, ChunkWindows, load_dataset
+from lerobot_dfx.datasets.lerobot_dataset import ACTION, ChunkWindows, load_dataset
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.utils import seed_everything
 
@@ -116,7 +116,7 @@ class PretrainConfig:
             )
         if any(d % m.n_groups for d in m.down_dims):
             raise ConfigError(f"every model.down_dims entry must be divisible by n_groups={m.n_groups}, got {m.down_dims}")
-        from lerobot_dfx.base import check_device
+        from lerobot_dfx.policies.frozen_base import check_device
 
         check_device(self.device)
 
@@ -156,7 +156,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     if out.exists() and any(out.iterdir()) and not cfg.overwrite:
         raise ConfigError(f"{out} already exists; pass --overwrite=true to replace it or choose another --output_dir")
     if cfg.dataset.root == BUILTIN_DATASET_ROOT and not Path(cfg.dataset.root).exists():
-        from lerobot_dfx.demos import DemosConfig, record_demos
+        from lerobot_dfx.commands.demos import DemosConfig, record_demos
 
         log.info("built-in dataset missing: recording %d expert demos into %s", cfg.builtin_demos, cfg.dataset.root)
         record_demos(DemosConfig(num_episodes=cfg.builtin_demos, output_dir=cfg.dataset.root), progress=progress)

@@ -2,7 +2,7 @@
 torch.distributed (one process, a "shard", per `torchrun` rank, each holding some of the N agents).
 
 DF-ExpEnse scores candidate m of agent n by e = v_bar + alpha * d_bar, where v_bar and d_bar are v and d
-standardized over the whole fleet's N x C candidates ('fleet'; see `lerobot_dfx.exploration`). The mean and the
+standardized over the whole fleet's N x C candidates ('fleet'; see `lerobot_dfx.exploration.scoring`). The mean and the
 population std of a set split over shards follow from its sufficient statistics, which add up over shards:
 
     count = sum_r n_r C,   s1 = sum_r sum x,   s2 = sum_r sum x^2,
@@ -41,7 +41,7 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.hooks import RemovableHandle
 
-from lerobot_dfx.exploration import ExplorationTerms, exploration_terms, validate_q, value_term
+from lerobot_dfx.exploration.scoring import ExplorationTerms, exploration_terms, validate_q, value_term
 
 from lerobot_dfx.errors import DfxError
 

@@ -4,7 +4,7 @@ Locomotion has no scripted expert, so one is trained: a stable-baselines3 SAC or
 gymnasium env (`gym.make("Hopper-v5")`, an ordinary Box observation) for a limited budget of env steps, not to
 convergence -- a "medium" policy in the D4RL sense. It is saved as an SB3 zip under the output folder and then
 recorded into a LeRobotDataset through `lerobot_dfx.envs.make_env(task)` (the split observation;
-`flat_observation(obs)` is what the SB3 policy sees), in exactly the frame format of `lerobot_dfx.demos`.
+`flat_observation(obs)` is what the SB3 policy sees), in exactly the frame format of `lerobot_dfx.commands.demos`.
 
 Recorded actions are the expert's *deterministic* action plus small Gaussian noise (`action_noise` std, in the
 [-1, 1] action units of these tasks, clipped to the action bounds), drawn from a generator seeded with `seed`:
@@ -122,7 +122,7 @@ def record_expert(model, cfg: LocomotionDemosConfig, out: Path) -> dict:
     """Record cfg.episodes episodes of the expert into a new LeRobotDataset at `out`; returns per-episode stats."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_dfx.demos import dataset_features
+    from lerobot_dfx.commands.demos import dataset_features
     from lerobot_dfx.envs import get_task, make_env
     from lerobot_dfx.envs.locomotion import flat_observation
 

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_dfx.buffer import ReplayBuffer
-from lerobot_dfx.data import ACTION, ChunkWindows
+from lerobot_dfx.rl.buffer import ReplayBuffer
+from lerobot_dfx.datasets.lerobot_dataset import ACTION, ChunkWindows
 from lerobot_dfx.errors import DatasetError
-from lerobot_dfx.nstep import NStepAccumulator
+from lerobot_dfx.rl.nstep import NStepAccumulator
 
 REWARD, SUCCESS = "next.reward", "next.success"
 

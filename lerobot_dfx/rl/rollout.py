@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from lerobot_dfx.base import FrozenBase, ObservationHistory
+from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.utils import wilson_interval
 
 

@@ -26,7 +26,7 @@ from safetensors.torch import load_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
-from lerobot_dfx.base import FrozenBase
+from lerobot_dfx.policies.frozen_base import FrozenBase
 from lerobot_dfx.errors import CheckpointError
 from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedConfig, DfxFinetunedPolicy, make_agent
 from lerobot_dfx.policies.dfx_finetuned.configuration_dfx_finetuned import EMBEDDED_BASE
@@ -102,7 +102,7 @@ def save_finetuned(directory: str | Path, agent: DSRLNAAgent | ResFiTAgent, run_
     """Write the finetuned policy into `directory` (a run folder): config.json, model.safetensors, the base's
     processors, a copy of the base in base/, and the model card (README.md + learning_curve.png) from the folder's
     metrics.jsonl when there is one."""
-    from lerobot_dfx.base import resolve_pretrained
+    from lerobot_dfx.policies.frozen_base import resolve_pretrained
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -181,7 +181,7 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
     preset = run_config.get("preset")
     title = f"{config.task}: {config.algo}" + (f" / {preset}" if preset else "")
     curve = plot_learning_curve(rows, directory / CURVE_NAME, metric, title)
-    from lerobot_dfx.base import _HUB_ID
+    from lerobot_dfx.policies.frozen_base import _HUB_ID
 
     base_is_hub = bool(config.base_source) and not Path(config.base_source).is_absolute() and bool(
         _HUB_ID.fullmatch(config.base_source)) and not Path(config.base_source).exists()
@@ -254,7 +254,7 @@ def is_finetuned_dir(path: str | os.PathLike) -> bool:
     p = Path(path).expanduser()
     if p.is_dir():
         return (p / CONFIG_NAME).is_file() or _policy_type(p / "config.json") == POLICY_TYPE
-    from lerobot_dfx.base import _HUB_ID
+    from lerobot_dfx.policies.frozen_base import _HUB_ID
 
     if not _HUB_ID.fullmatch(str(path)) or str(path).startswith("."):
         return False
@@ -316,7 +316,7 @@ def load_finetuned(directory: str | Path, device: str = "cpu", num_inference_ste
 
 
 def push_to_finetuned(folder: str | Path, repo_id: str, private: bool = False, **kwargs) -> str:
-    """Push a finetuned folder to the Hub (see `lerobot_dfx.hub.push_folder`); returns the repo URL."""
-    from lerobot_dfx.hub import push_folder
+    """Push a finetuned folder to the Hub (see `lerobot_dfx.hub.push.push_folder`); returns the repo URL."""
+    from lerobot_dfx.hub.push import push_folder
 
     return push_folder(folder, repo_id, private=private, **kwargs)

@@ -1,0 +1,1 @@
+"""The Hugging Face Hub: pushing finetuned policies (and resolving hub ids offline)."""
