@@ -21,12 +21,14 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import make_base, time_it  # noqa: E402
 
-from lerobot_dfx.agents.dsrl import DSRLNAAgent  # noqa: E402
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector  # noqa: E402
-from lerobot_dfx.envs import make_vector_env  # noqa: E402
-from lerobot_dfx.agents.dsrl import DSRLConfig  # noqa: E402
+from lerobot_dfx.agents.dsrl import (
+    DSRLConfig,  # noqa: E402
+    DSRLNAAgent,  # noqa: E402
+)
 from lerobot_dfx.commands.finetune import PRESETS  # noqa: E402
+from lerobot_dfx.envs import make_vector_env  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
+from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector  # noqa: E402
 
 
 class LoopEnsemble(nn.Module):

@@ -14,8 +14,6 @@ import logging
 import os
 import time
 
-import numpy as np
-
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 

@@ -21,10 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import make_base  # noqa: E402
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector  # noqa: E402
-from lerobot_dfx.envs import make_vector_env  # noqa: E402
 from lerobot_dfx.commands.finetune import PRESETS  # noqa: E402
+from lerobot_dfx.envs import make_vector_env  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
+from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector  # noqa: E402
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector  # noqa: E402
 
 

@@ -44,8 +44,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
 
-    from lerobot_dfx.errors import ConfigError
     from lerobot_dfx.datasets.locomotion_demos import LocomotionDemosConfig, make_locomotion_demos
+    from lerobot_dfx.errors import ConfigError
 
     torch.set_num_threads(args.torch_threads)
     cfg = LocomotionDemosConfig(

@@ -70,8 +70,8 @@ def untrained_base(task: str, out: Path, stats_steps: int = 48, seed: int = 0, *
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
     from lerobot.processor import make_default_pre_post_processors
 
-    from lerobot_dfx.envs import make_env
     from lerobot_dfx.commands.pretrain import ModelConfig, PretrainConfig, build_policy_config
+    from lerobot_dfx.envs import make_env
 
     env = make_env(task, **env_kwargs)
     env.action_space.seed(seed)

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import untrained_base
+
 from lerobot_dfx.cli import main
 
 # Tiny finetune budgets: should a validation ever let a case through, it still ends in seconds.
@@ -285,9 +285,9 @@ def test_resfit_demos_with_another_action_shape(base_dir, three_dim_action_demos
 
 def test_demo_dataset_check_names_the_dataset(base_dir, three_dim_action_demos):
     # The check the finetune.py fix above calls, on its own.
-    from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.datasets.lerobot_dataset import check_dataset_fits_base, load_dataset
     from lerobot_dfx.errors import FeatureMismatchError
+    from lerobot_dfx.policies.frozen_base import FrozenBase
 
     with pytest.raises(FeatureMismatchError, match=r"demo dataset .*act3_demos does not fit the base: action: the base "
                                                    r"expects \(2,\), the dataset has \(3,\)"):

@@ -13,7 +13,8 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
-from lerobot_dfx.rl.buffer import FIELDS, ReplayBuffer
+from lerobot_dfx.errors import DfxError
+from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.checkpoint import (
     CheckpointError,
     agent_state,
@@ -28,7 +29,6 @@ from lerobot_dfx.rl.checkpoint import (
     set_rng_state,
     unflatten_state,
 )
-from lerobot_dfx.errors import DfxError
 from lerobot_dfx.utils import seed_everything
 
 

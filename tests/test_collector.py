@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
-from lerobot_dfx.rl.buffer import ReplayBuffer
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
 from lerobot_dfx.envs import make_env
 from lerobot_dfx.policies.finetuned import agent_dims
+from lerobot_dfx.rl.buffer import ReplayBuffer
+from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
 
 
 class Recording(gym.vector.VectorWrapper):

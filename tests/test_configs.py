@@ -8,10 +8,10 @@ import draccus
 import pytest
 
 from lerobot_dfx.commands.demos import DemosConfig
-from lerobot_dfx.envs import TASKS
 from lerobot_dfx.commands.evaluate import EvalConfig
 from lerobot_dfx.commands.finetune import FinetuneConfig
 from lerobot_dfx.commands.pretrain import PretrainConfig
+from lerobot_dfx.envs import TASKS
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 KINDS = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "finetune": FinetuneConfig}

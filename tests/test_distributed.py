@@ -15,6 +15,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 from torch import nn
 
+from lerobot_dfx.exploration.scoring import _standardize, exploration_terms
 from lerobot_dfx.rl.distributed import (
     DistributedContext,
     average_gradients,
@@ -24,7 +25,6 @@ from lerobot_dfx.rl.distributed import (
     moment_standardize,
     synchronize_optimizer_,
 )
-from lerobot_dfx.exploration.scoring import _standardize, exploration_terms
 
 C, K, ALPHA, ROUNDS = 3, 5, 0.7, 8
 CASES = [("fleet", "min"), ("fleet", "mean"), ("agent", "min"), ("none", "min")]

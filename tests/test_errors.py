@@ -7,8 +7,8 @@ import shutil
 
 import pytest
 
-from lerobot_dfx.policies.frozen_base import FrozenBase
 from lerobot_dfx.errors import CheckpointError, DatasetError, FeatureMismatchError
+from lerobot_dfx.policies.frozen_base import FrozenBase
 
 
 def test_feature_mismatch_names_both_shapes(tiny_base):

@@ -8,16 +8,16 @@ import json
 import numpy as np
 import pytest
 import torch
+from test_finetune import tiny_args
 from torch import nn
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.exploration.scoring import exploration_terms, interest_terms
-from lerobot_dfx.exploration.explorers import ExplorerConfig, TransitionMemory
 from lerobot_dfx.exploration.e3b import E3BExplorer
 from lerobot_dfx.exploration.encoders import FrozenImageEncoder, load_module, make_encoder
+from lerobot_dfx.exploration.explorers import ExplorerConfig, TransitionMemory
 from lerobot_dfx.exploration.plan2explore import Plan2ExploreExplorer
-from test_finetune import tiny_args
+from lerobot_dfx.exploration.scoring import exploration_terms, interest_terms
 
 
 class IdentityEncoder:

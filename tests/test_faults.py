@@ -3,11 +3,10 @@ counted (collector and evaluation), and the run goes on."""
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
-from lerobot_dfx.envs import TaskSpec, register_task, TASKS
+from lerobot_dfx.envs import TASKS, TaskSpec, register_task
 from lerobot_dfx.envs.faults import EnvFaultError, FaultTolerantEnv
 from lerobot_dfx.envs.two_route import TwoRouteEnv
 

@@ -7,15 +7,21 @@ import json
 
 import pytest
 import torch
+from conftest import random_history, untrained_base
 from safetensors.torch import load_file, save_file
 
-from conftest import random_history, untrained_base
 from lerobot_dfx.agents.dsrl import DSRLConfig
 from lerobot_dfx.agents.resfit import ResFiTConfig
-from lerobot_dfx.policies.frozen_base import FrozenBase
-from lerobot_dfx.policies.finetuned import (FinetunedPolicy, agent_dims, is_finetuned_dir, load_finetuned, make_agent,
-                                   save_finetuned)
 from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedConfig, DfxFinetunedPolicy
+from lerobot_dfx.policies.finetuned import (
+    FinetunedPolicy,
+    agent_dims,
+    is_finetuned_dir,
+    load_finetuned,
+    make_agent,
+    save_finetuned,
+)
+from lerobot_dfx.policies.frozen_base import FrozenBase
 
 ALGOS = {"dsrl": DSRLConfig(hidden=16, layers=2, ensemble_size=2),
          "resfit": ResFiTConfig(hidden=16, layers=2, ensemble_size=2)}

@@ -146,7 +146,6 @@ def test_finetune_push_to_hub_checks_the_token_before_training_and_pushes_the_ru
                                                                                   monkeypatch, capsys):
     import huggingface_hub
     from huggingface_hub import HfApi
-
     from test_finetune import tiny_args
 
     out = tmp_path / "run"

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import untrained_base
 
 LEROBOT_EVAL = Path(sys.executable).with_name("lerobot-eval")
@@ -34,8 +33,8 @@ def test_lerobot_eval_runs_a_finetuned_pusht_policy(algo, tmp_path):
     if not LEROBOT_EVAL.is_file():
         pytest.skip(f"{LEROBOT_EVAL} not installed")
     from lerobot_dfx.agents.dsrl import DSRLConfig
-    from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.policies.finetuned import agent_dims, make_agent, save_finetuned
+    from lerobot_dfx.policies.frozen_base import FrozenBase
 
     base_dir = untrained_base("pusht", tmp_path / "base", stats_steps=8)
     base = FrozenBase.from_pretrained(base_dir, num_inference_steps=2)

@@ -7,10 +7,9 @@ import json
 from pathlib import Path
 
 import matplotlib
+from test_finetune import tiny_args
 
 from lerobot_dfx.cli import main
-
-from test_finetune import tiny_args
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "explore_run.ipynb"
 

@@ -9,9 +9,9 @@ import pytest
 import yaml
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.commands.report import ReportConfig, report
 from lerobot_dfx.commands.sweep import SweepConfig, expand, load_experiment, sweep
+from lerobot_dfx.errors import ConfigError
 
 
 def write_run(folder, task, label, seed, curve, steps, collect=None, key="eval_success_rate"):

@@ -12,14 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_finetune import tiny_args
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.rl.collector import Decision, FleetCollector
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.exploration.scoring import exploration_terms
+from lerobot_dfx.rl.collector import Decision, FleetCollector
 from lerobot_dfx.viz.rerun_stream import TERMS, RerunConfig, RerunStream
-
-from test_finetune import tiny_args
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
 

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
 from lerobot_dfx.exploration.scoring import CandidateSpec
 from lerobot_dfx.policies.finetuned import agent_dims
+from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
 from lerobot_dfx.rl.nstep import NStepAccumulator
 
 GAMMA = 0.9
@@ -136,8 +136,8 @@ def test_collector_rows_through_nstep_in_a_vector_env_of_several_agents(tiny_bas
 
 
 def test_training_leaves_the_base_bit_identical_and_moves_the_residual(tiny_base):
-    from lerobot_dfx.rl.buffer import ReplayBuffer
     from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.rl.buffer import ReplayBuffer
 
     before = {k: v.clone() for k, v in tiny_base.policy.state_dict().items()}
     venv = make_vector_env("two_route", 2)
@@ -179,8 +179,8 @@ def test_demo_rows_cover_every_frame_and_end_episodes_like_the_env(demo_dataset,
 
 
 def test_batches_mix_online_and_demo_rows_by_the_offline_fraction():
-    from lerobot_dfx.rl.buffer import ReplayBuffer
     from lerobot_dfx.commands.finetune import sample_batch
+    from lerobot_dfx.rl.buffer import ReplayBuffer
 
     def filled(value):
         buf = ReplayBuffer(10, 1, 1, 1)
@@ -219,8 +219,8 @@ def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, 
 
 
 def test_resfit_without_demos_for_another_task_is_a_clear_error(tiny_base_dir, tmp_path):
-    from lerobot_dfx.errors import ConfigError
     from lerobot_dfx.commands.finetune import FinetuneConfig, finetune
+    from lerobot_dfx.errors import ConfigError
 
     cfg = FinetuneConfig(algo="resfit", task="hopper", output_dir=str(tmp_path / "r"))
     cfg.base.path = str(tiny_base_dir)

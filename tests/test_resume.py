@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
-from lerobot_dfx.cli import main
 from test_finetune import tiny_args
+
+from lerobot_dfx.cli import main
+from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 

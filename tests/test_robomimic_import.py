@@ -7,11 +7,11 @@ import json
 import h5py
 import numpy as np
 import pytest
-
 from conftest import tiny_pretrain
+
 from lerobot_dfx.cli import main
-from lerobot_dfx.errors import ConfigError, DatasetError
 from lerobot_dfx.commands.import_robomimic import RobomimicImportConfig, import_robomimic
+from lerobot_dfx.errors import ConfigError, DatasetError
 
 LENGTHS = {"demo_0": 12, "demo_1": 17, "demo_2": 10, "demo_10": 14}  # demo_10 sorts after demo_2 (robomimic's order)
 PROPRIO = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}

@@ -9,8 +9,8 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-
 from conftest import untrained_base
+
 from lerobot_dfx.cli import main
 from lerobot_dfx.envs import TASKS, make_env, make_vector_env
 from lerobot_dfx.errors import ConfigError

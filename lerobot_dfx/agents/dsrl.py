@@ -23,8 +23,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
 from lerobot_dfx.agents.networks import EnsembleMLP, mlp
+from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_dfx.exploration.scoring import CandidateSpec
 from lerobot_dfx.agents.networks import EnsembleMLP, mlp
+from lerobot_dfx.exploration.scoring import CandidateSpec
 
 
 @dataclass

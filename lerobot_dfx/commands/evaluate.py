@@ -46,8 +46,8 @@ class EvalConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
         if self.n_envs < 1:
             raise ConfigError(f"n_envs must be >= 1, got {self.n_envs}")
-        from lerobot_dfx.policies.frozen_base import check_device, check_inference_steps
         from lerobot_dfx.envs import get_task
+        from lerobot_dfx.policies.frozen_base import check_device, check_inference_steps
 
         get_task(self.task)
         check_inference_steps(self.num_inference_steps)
@@ -66,9 +66,9 @@ def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...
 def evaluate(cfg: EvalConfig) -> dict:
     cfg.validate()
     cfg.rerun.validate()
-    from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.envs import make_vector_env
     from lerobot_dfx.policies.finetuned import is_finetuned_dir, load_finetuned
+    from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.rl.rollout import BasePolicy, run_episodes, summarize
 
     if is_finetuned_dir(cfg.policy.path):  # a `lerobot-dfx finetune` run: actor -> base, exploration off

@@ -27,15 +27,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
-from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
+from lerobot_dfx.agents.dsrl import DSRLConfig
+from lerobot_dfx.agents.resfit import ResFiTConfig
+from lerobot_dfx.commands.evaluate import PolicyRef, env_feature_shapes
+from lerobot_dfx.commands.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
+from lerobot_dfx.errors import CheckpointError, ConfigError
+from lerobot_dfx.exploration.explorers import ExplorerConfig, make_explorer
 from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
 from lerobot_dfx.rl.nstep import NStepAccumulator
-from lerobot_dfx.errors import CheckpointError, ConfigError
-from lerobot_dfx.commands.evaluate import PolicyRef, env_feature_shapes
-from lerobot_dfx.exploration.explorers import ExplorerConfig, make_explorer
-from lerobot_dfx.commands.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
 from lerobot_dfx.utils import seed_everything
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector
 
@@ -457,10 +457,10 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
     seed_everything(cfg.seed)  # the same on every shard: one learner, initialized alike
     shard_seed = cfg.seed + 1000 * ctx.rank  # each shard's own envs, candidate noises and replay sampling
 
-    from lerobot_dfx.policies.frozen_base import FrozenBase
-    from lerobot_dfx.rl.checkpoint import save_checkpoint
     from lerobot_dfx.envs import get_task, make_vector_env
     from lerobot_dfx.policies.finetuned import FinetunedPolicy, agent_dims, make_agent, save_finetuned
+    from lerobot_dfx.policies.frozen_base import FrozenBase
+    from lerobot_dfx.rl.checkpoint import save_checkpoint
 
     base = FrozenBase.from_pretrained(cfg.base.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device,
                                       revision=cfg.base.revision)

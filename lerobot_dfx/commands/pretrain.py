@@ -123,8 +123,8 @@ class PretrainConfig:
 
 def build_policy_config(cfg: PretrainConfig, dataset_features: dict):
     from lerobot.configs.types import FeatureType
-    from lerobot.utils.feature_utils import dataset_to_policy_features
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+    from lerobot.utils.feature_utils import dataset_to_policy_features
 
     from lerobot_dfx.policies.flow import FlowMatchingConfig
 
@@ -165,8 +165,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     dataset = load_dataset(cfg.dataset.repo_id, cfg.dataset.root)
     policy_cfg = build_policy_config(cfg, dataset.meta.features)
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-    from lerobot.processor import NormalizerProcessorStep, make_default_pre_post_processors
-    from lerobot.processor import TransitionKey
+    from lerobot.processor import NormalizerProcessorStep, TransitionKey, make_default_pre_post_processors
 
     from lerobot_dfx.policies.flow import FlowMatchingPolicy
 

@@ -124,8 +124,8 @@ def experiment_root(spec: dict, output_dir: str = "") -> Path:
 
 def expand(spec: dict, output_dir: str = "") -> list[Run]:
     """The grid of runs of an experiment, in a stable order (task, preset, variant, seed)."""
-    from lerobot_dfx.envs import get_task
     from lerobot_dfx.commands.finetune import PRESETS
+    from lerobot_dfx.envs import get_task
 
     root = experiment_root(spec, output_dir)
     variants = spec.get("variants") or {"": {}}

@@ -23,10 +23,10 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from lerobot_dfx.exploration.scoring import ExplorationTerms, interest_terms, value_term
-from lerobot_dfx.exploration.explorers import ExplorerConfig, TransitionMemory
-from lerobot_dfx.exploration.encoders import FrozenImageEncoder
 from lerobot_dfx.agents.networks import mlp
+from lerobot_dfx.exploration.encoders import FrozenImageEncoder
+from lerobot_dfx.exploration.explorers import ExplorerConfig, TransitionMemory
+from lerobot_dfx.exploration.scoring import ExplorationTerms, interest_terms, value_term
 
 
 class E3BExplorer(nn.Module):

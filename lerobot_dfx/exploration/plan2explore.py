@@ -13,9 +13,9 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
-from lerobot_dfx.exploration.scoring import ExplorationTerms, interest_terms, value_term
-from lerobot_dfx.exploration.explorers import ExplorerConfig, TransitionMemory
 from lerobot_dfx.agents.networks import EnsembleMLP
+from lerobot_dfx.exploration.explorers import ExplorerConfig, TransitionMemory
+from lerobot_dfx.exploration.scoring import ExplorationTerms, interest_terms, value_term
 
 
 class Plan2ExploreExplorer(nn.Module):

@@ -26,10 +26,10 @@ from safetensors.torch import load_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
-from lerobot_dfx.policies.frozen_base import FrozenBase
 from lerobot_dfx.errors import CheckpointError
 from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedConfig, DfxFinetunedPolicy, make_agent
 from lerobot_dfx.policies.dfx_finetuned.configuration_dfx_finetuned import EMBEDDED_BASE
+from lerobot_dfx.policies.frozen_base import FrozenBase
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +68,9 @@ def agent_dims(base: FrozenBase) -> dict:
 
 # ---- saving ------------------------------------------------------------------------------------------------------
 def _base_config(base_dir: Path):
-    import lerobot_dfx.policies.flow  # noqa: F401  (registers dfx_flow)
     from lerobot.configs import PreTrainedConfig
+
+    import lerobot_dfx.policies.flow  # noqa: F401  (registers dfx_flow)
 
     try:
         return PreTrainedConfig.from_pretrained(base_dir)

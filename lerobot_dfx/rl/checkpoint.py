@@ -30,8 +30,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from lerobot_dfx.rl.buffer import FIELDS, ReplayBuffer
 from lerobot_dfx.errors import CheckpointError
+from lerobot_dfx.rl.buffer import FIELDS, ReplayBuffer
 
 __all__ = [
     "CheckpointError", "flatten_state", "unflatten_state", "save_checkpoint", "load_latest_checkpoint",

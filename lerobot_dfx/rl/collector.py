@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
+from lerobot_dfx.exploration.explorers import INTERESTS
 from lerobot_dfx.exploration.scoring import (
     NORMALIZATIONS,
     SELECTIONS,
@@ -28,7 +28,7 @@ from lerobot_dfx.exploration.scoring import (
     exploration_terms,
     select_candidates,
 )
-from lerobot_dfx.exploration.explorers import INTERESTS
+from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.rl.rollout import final_info_value
 
 

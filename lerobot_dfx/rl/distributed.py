@@ -41,9 +41,8 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.hooks import RemovableHandle
 
-from lerobot_dfx.exploration.scoring import ExplorationTerms, exploration_terms, validate_q, value_term
-
 from lerobot_dfx.errors import DfxError
+from lerobot_dfx.exploration.scoring import ExplorationTerms, exploration_terms, validate_q, value_term
 
 BACKENDS = ("gloo", "nccl")
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.datasets.lerobot_dataset import ACTION, ChunkWindows
 from lerobot_dfx.errors import DatasetError
+from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.nstep import NStepAccumulator
 
 REWARD, SUCCESS = "next.reward", "next.success"

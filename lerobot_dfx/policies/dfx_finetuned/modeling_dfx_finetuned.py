@@ -19,10 +19,9 @@ from collections import deque
 from pathlib import Path
 
 import torch
-from torch import Tensor
-
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
+from torch import Tensor
 
 from lerobot_dfx.errors import CheckpointError
 

@@ -22,8 +22,8 @@ def make_dfx_finetuned_pre_post_processors(config: DfxFinetunedConfig, dataset_s
 
 def load_dfx_finetuned_processors(folder: str | Path, device: str | None = None):
     """The (pre, post) processors stored in a finetuned folder (the base's), optionally moved to `device`."""
-    from lerobot.policies.factory import make_pre_post_processors
     from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
 
     config = PreTrainedConfig.from_pretrained(folder)
     overrides = {"device_processor": {"device": device}} if device else {}

@@ -6,10 +6,9 @@ the U-Net regresses the velocity a - w. Sampling: Euler integration of dx/dt = v
 
 import torch
 import torch.nn.functional as F  # noqa: N812
-from torch import Tensor
-
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
 from lerobot.utils.constants import ACTION
+from torch import Tensor
 
 from .configuration_flow import FlowMatchingConfig
 
