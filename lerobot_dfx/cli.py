@@ -18,9 +18,27 @@ import json
 import logging
 import sys
 
-import draccus
+from draccus.argparsing import ArgumentParser
+from draccus.help_formatter import SimpleHelpFormatter
 
 from lerobot_dfx.errors import DfxError
+
+
+class _HelpFormatter(SimpleHelpFormatter):
+    """draccus's help formatter, with field comments taken literally: argparse would %-format them, and a comment
+    that says "10% of" would crash `--help`."""
+
+    def _expand_help(self, action):
+        return self._get_help_string(action).replace("%(default)s", str(action.default))
+
+
+def _field_error(err: Exception):
+    """The FieldError a nested config raised while draccus decoded it, if any."""
+    from lerobot_dfx.validation import FieldError
+
+    while err is not None and not isinstance(err, FieldError):
+        err = err.__cause__ or err.__context__
+    return err
 
 
 def _parse(config_class, argv: list[str], prog: str):
@@ -29,11 +47,17 @@ def _parse(config_class, argv: list[str], prog: str):
     from draccus.utils import DecodingError
 
     from lerobot_dfx.errors import ConfigError
+    from lerobot_dfx.validation import FieldError
 
+    parser = ArgumentParser(config_class=config_class, prog=prog, formatter_class=_HelpFormatter)
     try:
-        return draccus.parse(config_class, args=argv, prog=prog)
+        return parser.parse_args(argv)
+    except FieldError as err:  # the top-level config's own field
+        raise ConfigError(err.message("--")) from err
     except DecodingError as err:
         path = ".".join(str(k) for k in err.key_path)
+        if (field_err := _field_error(err)) is not None:  # a nested config's field: name it with its full path
+            raise ConfigError(field_err.message(f"--{path}.")) from err
         raise ConfigError(f"--{path}: {str(err.message).splitlines()[0]}") from err
     except yaml.YAMLError as err:  # draccus reads every value as YAML, so the error names no field: find it
         bad = next((a for a in argv if a.startswith("--") and "=" in a and not _parses_as_yaml(a.split("=", 1)[1])),

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 
 import pytest
 
-from lerobot_dfx.cli import main
+from lerobot_dfx.cli import COMMANDS, _parse, main
+from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import in_range, positive
 
 
 def test_demos_pretrain_eval_end_to_end(tmp_path, capsys):
@@ -45,13 +48,57 @@ def test_config_path_file(tmp_path, tiny_base_dir):
     assert json.loads((tmp_path / "r.json").read_text())["episodes"] == 2
 
 
-def test_help_explains_fields(capsys):
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_command_help_exits_0_and_explains_fields(command, capsys):
     with pytest.raises(SystemExit) as exit_:
-        main(["pretrain", "--help"])
+        main([command, "--help"])
     assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert text.count("--") >= 3 and "usage:" in text
+
+
+def test_help_explains_fields(capsys):
+    with pytest.raises(SystemExit):
+        main(["pretrain", "--help"])
     text = capsys.readouterr().out
     assert "U-Net channel widths" in text and "--steps" in text
     assert main([]) == 0 and "pretrain" in capsys.readouterr().out
+
+
+@dataclass
+class _Inner:
+    # A comment with a percent sign: 10% of the time, %(prog)s and %o stay literal.
+    lr: float = 1e-3
+
+    def __post_init__(self):
+        positive(self, "lr")
+
+
+@dataclass
+class _Outer:
+    agent: _Inner = field(default_factory=_Inner)
+    # Fraction kept, in %.
+    keep: float = 0.5
+
+    def __post_init__(self):
+        in_range(self, "keep", 0, 1)
+
+
+def test_help_strings_with_percent_signs_do_not_break_argparse(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        _parse(_Outer, ["--help"], "test")
+    assert exit_.value.code == 0
+    assert "10% of the time, %(prog)s and %o stay literal" in " ".join(capsys.readouterr().out.split())
+
+
+def test_field_errors_name_the_full_field_path_the_value_and_what_is_allowed():
+    with pytest.raises(ConfigError, match=r"^--agent\.lr=0\.0: must be a finite number > 0$"):
+        _parse(_Outer, ["--agent.lr=0"], "test")
+    with pytest.raises(ConfigError, match=r"^--agent\.lr=nan: must be a finite number > 0$"):
+        _parse(_Outer, ["--agent.lr=nan"], "test")
+    with pytest.raises(ConfigError, match=r"^--keep=1\.5: must be a number in \[0, 1\]$"):
+        _parse(_Outer, ["--keep=1.5"], "test")
+    assert _parse(_Outer, ["--agent.lr=0.01"], "test").agent.lr == 0.01
 
 
 def test_bad_arguments_get_clear_errors(tmp_path, capsys):
