@@ -32,6 +32,13 @@ class _HelpFormatter(SimpleHelpFormatter):
         return self._get_help_string(action).replace("%(default)s", str(action.default))
 
 
+def _argparse_error(message: str):
+    """argparse's own errors (an unknown choice, an unknown flag) as one-line ConfigErrors, not a usage dump."""
+    from lerobot_dfx.errors import ConfigError
+
+    raise ConfigError(message.replace("argument ", "", 1))
+
+
 def _field_error(err: Exception):
     """The FieldError a nested config raised while draccus decoded it, if any."""
     from lerobot_dfx.validation import FieldError
@@ -50,6 +57,7 @@ def _parse(config_class, argv: list[str], prog: str):
     from lerobot_dfx.validation import FieldError
 
     parser = ArgumentParser(config_class=config_class, prog=prog, formatter_class=_HelpFormatter)
+    parser.parser.error = _argparse_error
     try:
         return parser.parse_args(argv)
     except FieldError as err:  # the top-level config's own field

@@ -28,8 +28,9 @@ import torch
 import torch.multiprocessing as mp
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
+from lerobot_dfx.exploration.fleet import distributed_exploration_terms
 from lerobot_dfx.exploration.scoring import exploration_terms
-from lerobot_dfx.rl.distributed import DistributedContext, average_gradients, distributed_exploration_terms
+from lerobot_dfx.rl.distributed import DistributedContext, average_gradients
 
 
 def _free_port() -> int:

@@ -25,10 +25,10 @@ from lerobot_dfx.agents.dsrl import (
     DSRLConfig,  # noqa: E402
     DSRLNAAgent,  # noqa: E402
 )
-from lerobot_dfx.commands.finetune import PRESETS  # noqa: E402
 from lerobot_dfx.envs import make_vector_env  # noqa: E402
+from lerobot_dfx.exploration.config import make_exploration  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector  # noqa: E402
+from lerobot_dfx.rl.collector import FleetCollector  # noqa: E402
 
 
 class LoopEnsemble(nn.Module):
@@ -62,7 +62,7 @@ def main():
     per_decision = {}
     for preset in ("vanilla", "dfexpense"):
         venv = make_vector_env("two_route", args.n_envs)
-        collector = FleetCollector(venv, base, agent, ExplorationConfig(**PRESETS[preset]), seed=0)
+        collector = FleetCollector(venv, base, agent, make_exploration(preset), seed=0)
         collector.reset()
         everyone = np.arange(args.n_envs)
         per_decision[preset] = time_it(lambda: collector.decide(everyone), args.repeats)

@@ -21,10 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import make_base  # noqa: E402
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
-from lerobot_dfx.commands.finetune import PRESETS  # noqa: E402
 from lerobot_dfx.envs import make_vector_env  # noqa: E402
+from lerobot_dfx.exploration.config import make_exploration  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector  # noqa: E402
+from lerobot_dfx.rl.collector import FleetCollector  # noqa: E402
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector  # noqa: E402
 
 
@@ -43,7 +43,7 @@ def main():
     dims = agent_dims(base)
     agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], DSRLConfig())
     agent.eval()
-    exploration = ExplorationConfig(**PRESETS["dfexpense"])
+    exploration = make_exploration("dfexpense")
     out = Path(tempfile.mkdtemp(prefix="bench_rerun_"))
     collectors, streams = {}, {}
     for mode in ("off", "save"):

@@ -23,8 +23,8 @@ from lerobot_dfx.cli import main
 
 # Tiny finetune budgets: should a validation ever let a case through, it still ends in seconds.
 TINY = ["--total_env_steps=8", "--eval_every=8", "--eval_episodes=1", "--eval_n_envs=1", "--n_envs=2",
-        "--learning_starts=4", "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=2",
-        "--agent.batch_size=4", "--agent.noise_critic_steps=1", "--agent.gradient_steps=1",
+        "--learning_starts=4", "--algorithm.hidden=16", "--algorithm.layers=2", "--algorithm.ensemble_size=2",
+        "--algorithm.batch_size=4", "--algorithm.noise_critic_steps=1", "--algorithm.gradient_steps=1",
         '--env_kwargs={"max_episode_steps": 8}']
 EVAL = ["--episodes=1", "--n_envs=1", "--output="]
 
@@ -100,12 +100,12 @@ FINETUNE_CONFIG_CASES = [
     ("n_envs_zero", ["--n_envs=0"], [r"n_envs must be >= 1, got 0"]),
     ("p_greater_than_m", ["--exploration.m=3", "--exploration.p=4"], [r"BC-SR candidates p must be in \[0, M=3\]",
                                                                        "got p=4"]),
-    ("alpha_on_a_k1_ensemble", ["--exploration.alpha=0.5", "--agent.ensemble_size=1"],
+    ("alpha_on_a_k1_ensemble", ["--exploration.alpha=0.5", "--algorithm.ensemble_size=1"],
      ["preset 'dfexpense' scores candidates with the ensemble", "agent.ensemble_size must be >= 2"]),
     ("unknown_algo", ["--algo=ppo"], ["unknown algo 'ppo'", "dsrl, resfit"]),
     ("bad_exploration_value", ["--exploration.value=max"], [r"exploration.value must be one of \('min', 'mean'\)",
                                                              "got 'max'"]),
-    ("negative_gradient_steps", ["--agent.gradient_steps=-1"], ["agent.gradient_steps", "must be >= 0"]),
+    ("negative_gradient_steps", ["--algorithm.gradient_steps=-1"], ["agent.gradient_steps", "must be >= 0"]),
     ("push_to_hub_without_repo_id", ["--push_to_hub=true"], ["--push_to_hub=true needs --repo_id=<user or org>/<name>"]),
     ("bad_rerun_mode", ["--rerun.mode=bogus"], ["rerun.mode must be one of off, spawn, connect, save", "'bogus'"]),
 ]
@@ -157,7 +157,7 @@ def test_unknown_command(capsys):
     assert "commands:" in err and "  finetune " in err  # the usage lists the real ones
 
 
-@pytest.mark.parametrize("arg", ["--nonsense=1", "--agent.hiden=16"], ids=["top_level", "nested_typo"])
+@pytest.mark.parametrize("arg", ["--nonsense=1", "--algorithm.hiden=16"], ids=["top_level", "nested_typo"])
 def test_unknown_field(arg, base_dir, tmp_path, capsys):
     # draccus is argparse underneath: the usage block, then the one-line error, then SystemExit(2).
     with pytest.raises(SystemExit) as exit_:
@@ -276,9 +276,9 @@ def three_dim_action_demos(tmp_path) -> Path:
 
 
 def test_resfit_demos_with_another_action_shape(base_dir, three_dim_action_demos, tmp_path, capsys):
-    args = finetune_args(base_dir, tmp_path / "run", "--algo=resfit", f"--demos.root={three_dim_action_demos}",
-                         "--demos.repo_id=local/bad", "--resfit.hidden=16", "--resfit.layers=2",
-                         "--resfit.ensemble_size=2", "--resfit.batch_size=4")
+    args = finetune_args(base_dir, tmp_path / "run", "--algorithm.type=resfit", f"--demos.root={three_dim_action_demos}",
+                         "--demos.repo_id=local/bad", "--algorithm.hidden=16", "--algorithm.layers=2",
+                         "--algorithm.ensemble_size=2", "--algorithm.batch_size=4")
     expect_error(*run(capsys, args), "finetune", "demo dataset", "act3_demos", r"action: the base expects \(2,\)",
                  r"the dataset has \(3,\)")
 

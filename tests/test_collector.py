@@ -9,9 +9,10 @@ import torch
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.envs import make_env
+from lerobot_dfx.exploration.config import ExplorationConfig
 from lerobot_dfx.policies.finetuned import agent_dims
 from lerobot_dfx.rl.buffer import ReplayBuffer
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
+from lerobot_dfx.rl.collector import FleetCollector
 
 
 class Recording(gym.vector.VectorWrapper):

@@ -7,6 +7,7 @@ from pathlib import Path
 import draccus
 import pytest
 
+from lerobot_dfx.agents.resfit import ResFiTConfig
 from lerobot_dfx.commands.demos import DemosConfig
 from lerobot_dfx.commands.evaluate import EvalConfig
 from lerobot_dfx.commands.finetune import FinetuneConfig
@@ -31,10 +32,10 @@ def test_config_file_parses(path):
         from lerobot_dfx.commands.sweep import expand, load_experiment
 
         for run in expand(load_experiment(path)):
-            draccus.parse(FinetuneConfig, args=run.args[1:]).validate()
+            draccus.parse(FinetuneConfig, args=run.args[1:])  # every field is checked when the config is made
         return
     cfg = draccus.parse(config_class(path), config_path=str(path), args=[])
-    if getattr(cfg, "task", "two_route") in TASKS:
+    if getattr(cfg, "task", "two_route") in TASKS and hasattr(cfg, "validate"):
         cfg.validate()
 
 
@@ -49,11 +50,11 @@ PAPER = {
 @pytest.mark.parametrize("name", sorted(PAPER))
 def test_paper_configs_hold_the_papers_hyperparameters(name):
     cfg = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "dsrl" / f"{name}.yaml"), args=[])
-    a = cfg.agent
+    a = cfg.algorithm
     assert (a.hidden, a.gradient_steps, a.gamma, a.action_magnitude, a.ensemble_size, cfg.num_inference_steps) == PAPER[name]
     assert (a.lr, a.batch_size, a.layers, a.activation, a.target_entropy, a.tau, a.noise_critic_steps, cfg.n_envs) == (
         3e-4, 256, 3, "tanh", 0.0, 0.005, 10, 4)
-    assert cfg.preset == "dfexpense" and cfg.resolved_exploration().m == 3 and cfg.resolved_exploration().p == 1
+    assert cfg.preset == "dfexpense" and cfg.exploration.m == 3 and cfg.exploration.p == 1
 
 
 def test_builtin_finetune_config_equals_the_defaults():
@@ -63,13 +64,13 @@ def test_builtin_finetune_config_equals_the_defaults():
 
 def test_builtin_resfit_config_equals_the_resfit_defaults():
     from_file = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "resfit" / "builtin.yaml"), args=[])
-    assert from_file == FinetuneConfig(algo="resfit")
+    assert from_file == FinetuneConfig(algorithm=ResFiTConfig())
 
 
 @pytest.mark.parametrize("task", ["two_arm_lift", "two_arm_handover", "two_arm_transport"])
 def test_bimanual_resfit_configs_hold_the_references_values(task):
     cfg = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "resfit" / f"{task}.yaml"), args=[])
-    r = cfg.resfit
+    r = cfg.algorithm
     assert cfg.algo == "resfit" and cfg.task == task and r.action_scale == 0.2 and r.ensemble_size == 10
     assert (r.critic_lr, r.n_step, r.gamma, r.gradient_steps, r.offline_fraction, r.grad_clip) == (1e-4, 3, 0.99, 4, 0.5, 1.0)
     assert 1e-6 <= r.actor_lr <= 5e-6 and r.exploration_std == 0.05 and r.target_noise_clip == 0.3

@@ -15,14 +15,12 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 from torch import nn
 
+from lerobot_dfx.exploration.fleet import distributed_exploration_terms, fleet_moments, moment_standardize
 from lerobot_dfx.exploration.scoring import _standardize, exploration_terms
 from lerobot_dfx.rl.distributed import (
     DistributedContext,
     average_gradients,
     broadcast_module_,
-    distributed_exploration_terms,
-    fleet_moments,
-    moment_standardize,
     synchronize_optimizer_,
 )
 

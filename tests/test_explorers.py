@@ -202,7 +202,7 @@ def test_baseline_presets_reject_the_wrong_encoder(tiny_base_dir, tmp_path, caps
     assert main(tiny_args(tiny_base_dir, tmp_path / "a", preset="e3b_image")) == 2
     assert "frozen image encoder" in capsys.readouterr().err
     assert main(tiny_args(tiny_base_dir, tmp_path / "b", preset="e3b_state") + ["--explorer.encoder=x:y"]) == 2
-    assert "use --preset=e3b_image" in capsys.readouterr().err
+    assert "use --exploration.type=e3b_image" in capsys.readouterr().err
     assert main(tiny_args(tiny_base_dir, tmp_path / "c", preset="plan2explore") + ["--explorer.ensemble_size=1"]) == 2
     assert "explorer.ensemble_size must be >= 2" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()

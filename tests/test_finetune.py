@@ -8,15 +8,16 @@ import json
 import pytest
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.commands.finetune import PRESETS, FinetuneConfig
+from lerobot_dfx.commands.finetune import FinetuneConfig
+from lerobot_dfx.exploration.config import methods
 
 
 def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):
     return [
         "finetune", f"--base.path={base_dir}", f"--preset={preset}", f"--output_dir={out}", f"--seed={seed}",
         f"--total_env_steps={steps}", "--eval_every=80", "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=4",
-        "--learning_starts=8", "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3",
-        "--agent.batch_size=8", "--agent.noise_critic_steps=1", "--agent.gradient_steps=1",
+        "--learning_starts=8", "--algorithm.hidden=16", "--algorithm.layers=2", "--algorithm.ensemble_size=3",
+        "--algorithm.batch_size=8", "--algorithm.noise_critic_steps=1", "--algorithm.gradient_steps=1",
     ]
 
 
@@ -47,26 +48,29 @@ def test_same_seed_repeats_the_run(tiny_base_dir, tmp_path):
     assert strip(runs[0]) == strip(runs[1])
 
 
-@pytest.mark.parametrize("preset", sorted(set(PRESETS) - {"e3b_image"}))  # e3b_image needs cameras: test_explorers
+@pytest.mark.parametrize("preset", sorted(set(methods()) - {"e3b_image"}))  # e3b_image needs cameras: test_explorers
 def test_every_preset_runs(preset, tiny_base_dir, tmp_path):
     assert main(tiny_args(tiny_base_dir, tmp_path / preset, preset=preset, steps=48)) == 0
 
 
 def test_presets_resolve_as_documented():
-    assert FinetuneConfig(preset="dfexpense").resolved_exploration().__dict__ == dict(
+    from lerobot_dfx.cli import _parse
+
+    assert FinetuneConfig(preset="dfexpense").exploration.__dict__ == dict(
         m=3, p=1, alpha=0.5, value="min", normalization="fleet", selection="argmax", temperature=1.0, interest="ensemble")
     cfg = FinetuneConfig(preset="maxq")
-    assert cfg.resolved_exploration().alpha == 0.0 and cfg.resolved_exploration().p == 0
-    cfg.exploration.p = 1
-    assert cfg.resolved_exploration().p == 1  # explicit fields override the preset
+    assert cfg.exploration.alpha == 0.0 and cfg.exploration.p == 0 and cfg.method == "maxq"
+    cfg = _parse(FinetuneConfig, ["--exploration.type=maxq", "--exploration.p=1"], "test")
+    assert cfg.exploration.p == 1 and cfg.exploration.alpha == 0.0  # explicit fields override the type's defaults
+    assert _parse(FinetuneConfig, ["--preset=maxq"], "test").exploration == cfg.exploration.__class__()
 
 
 def test_bad_finetune_arguments(tiny_base_dir, tmp_path, capsys):
     assert main(tiny_args(tiny_base_dir, tmp_path / "a", preset="greedy")) == 2
-    assert "unknown preset 'greedy'" in capsys.readouterr().err
+    assert "--preset='greedy': must be one of 'dfexpense', 'vanilla'" in capsys.readouterr().err
     assert main(tiny_args(tiny_base_dir, tmp_path / "b") + ["--exploration.p=5"]) == 2
-    assert "p must be in [0, M=3]" in capsys.readouterr().err
-    assert main(tiny_args(tiny_base_dir, tmp_path / "c") + ["--agent.ensemble_size=1"]) == 2
-    assert "ensemble_size must be >= 2" in capsys.readouterr().err
+    assert "--exploration.p=5: must be an integer in [0, m=3]" in capsys.readouterr().err
+    assert main(tiny_args(tiny_base_dir, tmp_path / "c") + ["--algorithm.ensemble_size=1"]) == 2
+    assert "algorithm.ensemble_size=1: must be >= 2" in capsys.readouterr().err
     assert main(tiny_args(tmp_path / "nobase", tmp_path / "d")) == 2
     assert "does not exist" in capsys.readouterr().err

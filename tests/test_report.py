@@ -69,14 +69,14 @@ def test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones(tiny
     spec = {"name": "tiny", "output_dir": str(tmp_path / "sweep"),
             "tasks": {"two_route": {"base.path": str(tiny_base_dir)}}, "presets": ["dfexpense"],
             "seeds": [0], "common": {"total_env_steps": 48, "eval_every": 24, "eval_episodes": 2, "eval_n_envs": 2,
-                                     "learning_starts": 8, "agent": {"hidden": 16, "layers": 2, "ensemble_size": 3,
+                                     "learning_starts": 8, "algorithm": {"hidden": 16, "layers": 2, "ensemble_size": 3,
                                                                      "batch_size": 8, "noise_critic_steps": 1}},
-            "variants": {"": {}, "k2": {"agent.ensemble_size": 2}}}
+            "variants": {"": {}, "k2": {"algorithm.ensemble_size": 2}}}
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(spec))
     runs = expand(load_experiment(path))
     assert [r.name for r in runs] == ["two_route/dfexpense/s0", "two_route/dfexpense_k2/s0"]
-    assert "--agent.ensemble_size=2" in runs[-1].args and "--agent.hidden=16" in runs[-1].args
+    assert "--algorithm.ensemble_size=2" in runs[-1].args and "--algorithm.hidden=16" in runs[-1].args
     assert main(["sweep", f"--experiment={path}", "--jobs=2"]) == 0
     assert all((r.folder / "summary.json").is_file() and (r.folder / "sweep_run.json").is_file() for r in runs)
     stamp = (runs[0].folder / "summary.json").stat().st_mtime

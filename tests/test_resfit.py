@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
+from lerobot_dfx.exploration.config import ExplorationConfig
 from lerobot_dfx.exploration.scoring import CandidateSpec
 from lerobot_dfx.policies.finetuned import agent_dims
-from lerobot_dfx.rl.collector import ExplorationConfig, FleetCollector
+from lerobot_dfx.rl.collector import FleetCollector
 from lerobot_dfx.rl.nstep import NStepAccumulator
 
 GAMMA = 0.9
@@ -179,8 +180,8 @@ def test_demo_rows_cover_every_frame_and_end_episodes_like_the_env(demo_dataset,
 
 
 def test_batches_mix_online_and_demo_rows_by_the_offline_fraction():
-    from lerobot_dfx.commands.finetune import sample_batch
     from lerobot_dfx.rl.buffer import ReplayBuffer
+    from lerobot_dfx.rl.trainer import sample_batch
 
     def filled(value):
         buf = ReplayBuffer(10, 1, 1, 1)
@@ -196,10 +197,10 @@ def test_batches_mix_online_and_demo_rows_by_the_offline_fraction():
 
 def resfit_args(base_dir, demos, out, preset, task="two_route", steps=96, extra=()):
     return [
-        "finetune", "--algo=resfit", f"--base.path={base_dir}", f"--task={task}", f"--preset={preset}",
+        "finetune", "--algorithm.type=resfit", f"--base.path={base_dir}", f"--task={task}", f"--preset={preset}",
         f"--output_dir={out}", f"--total_env_steps={steps}", f"--eval_every={steps}", "--eval_episodes=2",
-        "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", "--resfit.hidden=16", "--resfit.layers=2",
-        "--resfit.ensemble_size=3", "--resfit.batch_size=8", "--resfit.critic_warmup_steps=2",
+        "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", "--algorithm.hidden=16", "--algorithm.layers=2",
+        "--algorithm.ensemble_size=3", "--algorithm.batch_size=8", "--algorithm.critic_warmup_steps=2",
         f"--demos.root={demos}", "--demos.repo_id=local/test", *extra,
     ]
 
@@ -219,10 +220,8 @@ def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, 
 
 
 def test_resfit_without_demos_for_another_task_is_a_clear_error(tiny_base_dir, tmp_path):
-    from lerobot_dfx.commands.finetune import FinetuneConfig, finetune
+    from lerobot_dfx.commands.finetune import FinetuneConfig
     from lerobot_dfx.errors import ConfigError
 
-    cfg = FinetuneConfig(algo="resfit", task="hopper", output_dir=str(tmp_path / "r"))
-    cfg.base.path = str(tiny_base_dir)
-    with pytest.raises(ConfigError, match="--demos.root"):
-        finetune(cfg, progress=False)
+    with pytest.raises(ConfigError, match="--demos.root"):  # when the config is made, before anything runs
+        FinetuneConfig(algorithm=ResFiTConfig(), task="hopper", output_dir=str(tmp_path / "r"))

@@ -74,8 +74,8 @@ def test_resume_checks_the_config_and_starts_fresh_without_a_checkpoint(tiny_bas
     args = tiny_args(tiny_base_dir, out) + ["--checkpoint_every=80"]
     assert main([*args, "--resume=true"]) == 0  # nothing to resume: a fresh run
     assert json.loads((out / "summary.json").read_text())["resumed_from"] is None
-    assert main([*args, "--resume=true", "--agent.lr=0.5"]) == 2
-    assert "agent differ from the run" in capsys.readouterr().err
+    assert main([*args, "--resume=true", "--algorithm.lr=0.5"]) == 2
+    assert "algorithm differ from the run" in capsys.readouterr().err
     assert main([*args, "--resume=true", "--overwrite=true"]) == 2
     assert "pass one" in capsys.readouterr().err
     # A finished run continues to a larger budget.

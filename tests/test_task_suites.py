@@ -167,8 +167,8 @@ def test_every_task_runs_through_finetune_and_eval(task, bases, tmp_path):
     assert main([
         "finetune", f"--base.path={base}", f"--task={task}", f"--output_dir={out}", f"--total_env_steps={steps}",
         f"--eval_every={steps}", "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8",
-        "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3", "--agent.batch_size=8",
-        "--agent.noise_critic_steps=1", f"--env_kwargs={short}",
+        "--algorithm.hidden=16", "--algorithm.layers=2", "--algorithm.ensemble_size=3", "--algorithm.batch_size=8",
+        "--algorithm.noise_critic_steps=1", f"--env_kwargs={short}",
     ]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env_steps"] >= steps and summary["updates"] > 0
@@ -185,11 +185,11 @@ def test_every_task_runs_through_finetune_and_eval(task, bases, tmp_path):
 def test_resfit_runs_every_preset_on_a_robosuite_task(preset, bases, tmp_path):
     out = tmp_path / "run"
     assert main([
-        "finetune", "--algo=resfit", f"--base.path={bases('robomimic_lift')}", "--task=robomimic_lift",
+        "finetune", "--algorithm.type=resfit", f"--base.path={bases('robomimic_lift')}", "--task=robomimic_lift",
         f"--preset={preset}", f"--output_dir={out}", "--total_env_steps=120", "--eval_every=120", "--eval_episodes=2",
-        "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", "--resfit.hidden=16", "--resfit.layers=2",
-        "--resfit.ensemble_size=3", "--resfit.batch_size=8", "--resfit.critic_warmup_steps=2",
-        "--resfit.offline_fraction=0", '--env_kwargs={"max_episode_steps": 40}',
+        "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", "--algorithm.hidden=16", "--algorithm.layers=2",
+        "--algorithm.ensemble_size=3", "--algorithm.batch_size=8", "--algorithm.critic_warmup_steps=2",
+        "--algorithm.offline_fraction=0", '--env_kwargs={"max_episode_steps": 40}',
     ]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algo"] == "resfit" and summary["updates"] > 0

@@ -3,7 +3,8 @@
 base:
   path: outputs/bases/two_route
 task: two_route
-preset: dfexpense
+exploration:
+  type: dfexpense
 n_envs: 4
 total_env_steps: 24000
 learning_starts: 256
@@ -13,7 +14,8 @@ eval_n_envs: 10
 num_inference_steps: 4
 seed: 0
 torch_threads: 1
-agent:
+algorithm:
+  type: dsrl
   hidden: 128
   layers: 3
   activation: tanh

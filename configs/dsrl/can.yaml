@@ -4,13 +4,15 @@
 base:
   path: outputs/bases/robomimic_can
 task: robomimic_can
-preset: dfexpense
+exploration:
+  type: dfexpense
 n_envs: 4
 num_inference_steps: 8
 total_env_steps: 400000  # our budget choice, not a value from the paper
 eval_every: 20000
 eval_episodes: 100
-agent:
+algorithm:
+  type: dsrl
   hidden: 2048
   layers: 3
   activation: tanh

@@ -5,13 +5,15 @@
 base:
   path: outputs/bases/robomimic_tool_hang
 task: robomimic_tool_hang
-preset: dfexpense
+exploration:
+  type: dfexpense
 n_envs: 4
 num_inference_steps: 10
 total_env_steps: 1000000  # our budget choice, not a value from the paper
 eval_every: 20000
 eval_episodes: 100
-agent:
+algorithm:
+  type: dsrl
   hidden: 2048
   layers: 3
   activation: tanh

@@ -17,6 +17,6 @@ common:
   eval_episodes: 10
   eval_n_envs: 5
   learning_starts: 64
-  agent:
+  algorithm:
     batch_size: 64
     noise_critic_steps: 1

@@ -9,9 +9,9 @@ tasks:
 presets: [dfexpense]
 seeds: [0, 1, 2]
 variants:
-  K2: {agent.ensemble_size: 2}
-  K5: {agent.ensemble_size: 5}
-  K10: {agent.ensemble_size: 10}
+  K2: {algorithm.ensemble_size: 2}
+  K5: {algorithm.ensemble_size: 5}
+  K10: {algorithm.ensemble_size: 10}
   M3: {exploration.m: 3}
   M5: {exploration.m: 5}
   M7: {exploration.m: 7}

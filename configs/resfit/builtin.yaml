@@ -3,8 +3,8 @@
 base:
   path: outputs/bases/two_route
 task: two_route
-algo: resfit
-preset: dfexpense
+exploration:
+  type: dfexpense
 n_envs: 4
 total_env_steps: 24000
 eval_every: 4000
@@ -13,7 +13,8 @@ num_inference_steps: 4
 demos:
   repo_id: local/two_route
   root: outputs/demos/two_route
-resfit:
+algorithm:
+  type: resfit
   hidden: 128
   layers: 3
   activation: relu

@@ -5,8 +5,8 @@
 base:
   path: outputs/bases/two_arm_transport
 task: two_arm_transport
-algo: resfit
-preset: dfexpense
+exploration:
+  type: dfexpense
 n_envs: 4
 num_inference_steps: 8
 total_env_steps: 300000  # our budget choice
@@ -15,7 +15,8 @@ eval_episodes: 100
 demos:
   repo_id: local/two_arm_transport
   root: outputs/demos/two_arm_transport
-resfit:
+algorithm:
+  type: resfit
   hidden: 1024  # our choice (a GPU-sized MLP)
   layers: 3
   activation: relu

@@ -23,14 +23,16 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
+from lerobot_dfx.agents.config import AlgorithmConfig
 from lerobot_dfx.agents.networks import EnsembleMLP, mlp
 from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
+@AlgorithmConfig.register_subclass("dsrl")
 @dataclass
-class DSRLConfig:
+class DSRLConfig(AlgorithmConfig):
     """DSRL-NA hyperparameters. The defaults are CPU-sized (2 cores) for the built-in task; the paper's GPU-sized
     values (width 2048, 20-30 gradient steps, 10 distillation steps, tau 0.005, ...) are in configs/dsrl/*.yaml.
 

@@ -23,12 +23,14 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from lerobot_dfx.agents.config import AlgorithmConfig
 from lerobot_dfx.agents.networks import EnsembleMLP, mlp
 from lerobot_dfx.exploration.scoring import CandidateSpec
 
 
+@AlgorithmConfig.register_subclass("resfit")
 @dataclass
-class ResFiTConfig:
+class ResFiTConfig(AlgorithmConfig):
     """ResFiT hyperparameters. Defaults are CPU-sized for the built-in task; the reference's values are noted and in
     configs/resfit/*.yaml (its actor learning rate, 1e-6..5e-6, is tuned for ~1M-step GPU runs: with our budgets of
     tens of thousands of steps the residual would not move, so the CPU default is 1e-4)."""

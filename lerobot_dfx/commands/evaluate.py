@@ -86,7 +86,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     try:
         base.check_compatible(*env_feature_shapes(venv))
         results = run_episodes(stream.wrap_policy(policy), venv, cfg.episodes, seed=cfg.seed,
-                               obs_keys=tuple(base.observation_keys))
+                               obs_keys=tuple(base.observation_keys), progress=f"eval {cfg.task}")
         stream.log_eval_results(results)
     finally:
         stream.close()

@@ -13,12 +13,13 @@ An experiment file (see configs/experiments/):
     seeds: [0, 1, 2]
     common: {total_env_steps: 12000}             # finetune fields for every run
     variants:                                    # optional ablation axis: name -> fields (label: <preset>_<name>)
-      K2: {agent.ensemble_size: 2}
+      K2: {algorithm.ensemble_size: 2}
 
-Fields are `lerobot-dfx finetune` fields, nested (`agent: {hidden: 64}`) or dotted (`agent.hidden: 64`). A run is
+Fields are `lerobot-dfx finetune` fields, nested (`algorithm: {hidden: 64}`) or dotted (`algorithm.hidden: 64`). A run is
 one `python -m lerobot_dfx finetune ...` process (one torch thread) logging to <output_dir>/logs/. A run is
 finished when its folder holds summary.json and sweep_run.json with the same arguments: finished runs are
-skipped, so an interrupted sweep continues where it stopped. A finished run whose arguments changed in the YAML is
+skipped, so an interrupted sweep continues where it stopped; an unfinished run that left a checkpoint continues from
+it (`finetune --resume=true`) instead of starting over. A finished run whose arguments changed in the YAML is
 an error (its results are not overwritten) unless --rerun_changed=true.
 """
 
@@ -78,7 +79,7 @@ class Run:
 
 
 def flatten(fields: dict, prefix: str = "") -> dict[str, object]:
-    """{'agent': {'hidden': 64}} -> {'agent.hidden': 64}; env_kwargs stays one JSON-valued field."""
+    """{'algorithm': {'hidden': 64}} -> {'algorithm.hidden': 64}; env_kwargs stays one JSON-valued field."""
     flat: dict[str, object] = {}
     for key, value in (fields or {}).items():
         name = f"{prefix}{key}"
@@ -124,8 +125,8 @@ def experiment_root(spec: dict, output_dir: str = "") -> Path:
 
 def expand(spec: dict, output_dir: str = "") -> list[Run]:
     """The grid of runs of an experiment, in a stable order (task, preset, variant, seed)."""
-    from lerobot_dfx.commands.finetune import PRESETS
     from lerobot_dfx.envs import get_task
+    from lerobot_dfx.exploration.config import methods
 
     root = experiment_root(spec, output_dir)
     variants = spec.get("variants") or {"": {}}
@@ -133,8 +134,8 @@ def expand(spec: dict, output_dir: str = "") -> list[Run]:
     for task, task_fields in spec["tasks"].items():
         get_task(task)  # an unknown task fails before anything runs
         for preset in spec["presets"]:
-            if preset not in PRESETS:
-                raise ConfigError(f"unknown preset {preset!r} in the experiment; choose from {', '.join(PRESETS)}")
+            if preset not in methods():
+                raise ConfigError(f"unknown preset {preset!r} in the experiment; choose from {', '.join(methods())}")
             for variant, variant_fields in variants.items():
                 label = f"{preset}_{variant}" if variant else preset
                 for seed in spec["seeds"]:
@@ -147,18 +148,29 @@ def expand(spec: dict, output_dir: str = "") -> list[Run]:
 
 
 def status(run: Run) -> str:
-    """'finished' (same arguments), 'changed' (finished with other arguments) or 'todo'."""
+    """'finished' (same arguments), 'changed' (finished with other arguments), 'resume' (unfinished, with a
+    checkpoint to continue from) or 'todo'."""
+    from lerobot_dfx.rl.checkpoint import has_checkpoint
+
     record, summary = run.folder / "sweep_run.json", run.folder / "summary.json"
     if not (record.is_file() and summary.is_file()):
-        return "todo"
+        return "resume" if not summary.is_file() and has_checkpoint(run.folder) else "todo"
     return "finished" if json.loads(record.read_text()).get("args") == run.args else "changed"
+
+
+def launch_args(run: Run) -> list[str]:
+    """The run's finetune arguments; an unfinished run with a checkpoint resumes from it instead of starting over."""
+    if status(run) != "resume":
+        return run.args
+    return [("--resume=true" if a == "--overwrite=true" else a) for a in run.args]
 
 
 def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object]:
     log_dir.mkdir(parents=True, exist_ok=True)
-    log_file = (log_dir / f"{run.task}_{run.label}_s{run.seed}.log").open("w")
+    args = launch_args(run)
+    log_file = (log_dir / f"{run.task}_{run.label}_s{run.seed}.log").open("a" if args != run.args else "w")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "lerobot_dfx", *run.args], stdout=log_file,
+    proc = subprocess.Popen([sys.executable, "-m", "lerobot_dfx", *args], stdout=log_file,
                             stderr=subprocess.STDOUT, env=env)
     return proc, log_file
 

@@ -169,10 +169,40 @@ def plot_learning_curve(rows: list[dict], path: Path, metric: str = "success", t
     return path
 
 
-def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_config: dict | None = None) -> Path:
-    """README.md (Hub model card) and learning_curve.png for a finetuned folder."""
+def _card_evaluation(rows: list[dict], metric: str, episodes) -> list[str]:
+    """The model card's evaluation section: the final figure and every evaluation of the run."""
+    first, last = rows[0], rows[-1]
+    lines = [f"| online env steps | {last['env_steps']} |", "", "## Evaluation", ""]
+    if metric == "return":
+        lines.append(f"Final eval return **{last.get('eval_return', float('nan')):.2f}** over {episodes} episodes "
+                     f"(initial {first.get('eval_return', float('nan')):.2f}).")
+    else:
+        lo, hi = last.get("eval_success_lo"), last.get("eval_success_hi")
+        ci = f" (95% Wilson interval {lo:.3f}-{hi:.3f})" if lo is not None and hi is not None else ""
+        lines.append(f"Final eval success rate **{last['eval_success_rate']:.3f}**{ci} over {episodes} episodes "
+                     f"after {last['env_steps']} env steps (before finetuning: {first['eval_success_rate']:.3f}).")
+    lines += ["", "| env steps | success rate | 95% interval | return |", "|---:|---:|---:|---:|"]
+    for r in rows:
+        interval = (f"{r['eval_success_lo']:.3f}-{r['eval_success_hi']:.3f}" if "eval_success_lo" in r else "")
+        lines.append(f"| {r['env_steps']} | {r['eval_success_rate']:.3f} | {interval} | "
+                     f"{r.get('eval_return', float('nan')):.3f} |")
+    return lines
+
+
+def _card_hyperparameters(config: DfxFinetunedConfig, run_config: dict) -> dict:
     from dataclasses import asdict
 
+    hyper = {config.algo: asdict(config.algo_config)}
+    if run_config.get("exploration_resolved"):
+        hyper["exploration"] = run_config["exploration_resolved"]
+    for key in ("n_envs", "total_env_steps", "learning_starts", "eval_every", "eval_episodes"):
+        if key in run_config:
+            hyper.setdefault("run", {})[key] = run_config[key]
+    return hyper
+
+
+def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_config: dict | None = None) -> Path:
+    """README.md (Hub model card) and learning_curve.png for a finetuned folder."""
     directory = Path(directory)
     run_config = run_config or {}
     rows = _read_metrics(directory)
@@ -205,31 +235,11 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
         f"| seed | {config.seed} |",
     ]
     if rows:
-        first, last = rows[0], rows[-1]
-        episodes = run_config.get("eval_episodes", "?")
-        lines += [f"| online env steps | {last['env_steps']} |", "", "## Evaluation", ""]
-        if metric == "return":
-            lines.append(f"Final eval return **{last.get('eval_return', float('nan')):.2f}** over {episodes} episodes "
-                         f"(initial {first.get('eval_return', float('nan')):.2f}).")
-        else:
-            lo, hi = last.get("eval_success_lo"), last.get("eval_success_hi")
-            ci = f" (95% Wilson interval {lo:.3f}-{hi:.3f})" if lo is not None and hi is not None else ""
-            lines.append(f"Final eval success rate **{last['eval_success_rate']:.3f}**{ci} over {episodes} episodes "
-                         f"after {last['env_steps']} env steps (before finetuning: {first['eval_success_rate']:.3f}).")
-        lines += ["", "| env steps | success rate | 95% interval | return |", "|---:|---:|---:|---:|"]
-        for r in rows:
-            interval = (f"{r['eval_success_lo']:.3f}-{r['eval_success_hi']:.3f}" if "eval_success_lo" in r else "")
-            lines.append(f"| {r['env_steps']} | {r['eval_success_rate']:.3f} | {interval} | "
-                         f"{r.get('eval_return', float('nan')):.3f} |")
+        lines += _card_evaluation(rows, metric, run_config.get("eval_episodes", "?"))
     if curve is not None:
         lines += ["", "## Learning curve", "", f"![learning curve]({CURVE_NAME})"]
-    hyper = {config.algo: asdict(config.algo_config)}
-    if run_config.get("exploration_resolved"):
-        hyper["exploration"] = run_config["exploration_resolved"]
-    for key in ("n_envs", "total_env_steps", "learning_starts", "eval_every", "eval_episodes"):
-        if key in run_config:
-            hyper.setdefault("run", {})[key] = run_config[key]
-    lines += ["", "## Hyperparameters", "", "```json", json.dumps(hyper, indent=2), "```", "", "## Usage", "",
+    lines += ["", "## Hyperparameters", "", "```json", json.dumps(_card_hyperparameters(config, run_config), indent=2),
+              "```", "", "## Usage", "",
               "Needs `lerobot-dfx` installed (it provides the `dfx_finetuned` policy type to LeRobot).", "", "```bash",
               "lerobot-eval --policy.path=<this repo or folder> --env.type=<env> --eval.n_episodes=50",
               f"lerobot-dfx eval --policy.path=<this folder> --task={config.task or '<task>'}", "```", "", "```python",

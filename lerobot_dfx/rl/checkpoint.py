@@ -22,6 +22,7 @@ import os
 import random
 import re
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -343,3 +344,41 @@ def generator_state(generator: torch.Generator) -> Tensor:
 
 def set_generator_state(generator: torch.Generator, state: Tensor) -> None:
     generator.set_state(state)
+
+
+# ---- a finetune run's learner: everything a resumed run needs ------------------------------------------------------
+def learner_state(agent, explorer, buffer, nstep, collector, policy, generator, loop: dict, rows) -> dict:
+    """Everything a resumed run needs to continue learning exactly where this one stood (see LoopState)."""
+    return {
+        "agent": agent_state(agent),
+        "explorer": None if explorer is None else {**agent_state(explorer), "memory": explorer.memory.state_dict()},
+        "buffer": buffer.state_dict(),
+        "nstep_pending": [dict(row) for queue in nstep.pending for row in queue],
+        "generators": {"update": generator_state(generator), "collector": generator_state(collector.generator),
+                       "policy": generator_state(policy.generator)},
+        "rng": rng_state(),
+        "stats": asdict(collector.stats),
+        "loop": dict(loop),
+        "metrics_rows": list(rows),
+    }
+
+
+def restore_learner(state, agent, explorer, buffer, collector, policy, generator) -> dict:
+    """Load `learner_state` back. N-step windows that were pending enter the buffer as cut windows (fewer than n
+    decisions, bootstrapping from their last next_obs): their episodes do not continue after a resume."""
+    from lerobot_dfx.rl.collector import CollectorStats
+
+    load_agent_state(agent, state["agent"])
+    if explorer is not None:
+        load_agent_state(explorer, state["explorer"])
+        explorer.memory.load_state_dict(state["explorer"]["memory"])
+    load_buffer_state(buffer, state["buffer"])
+    if state["nstep_pending"]:
+        pending = state["nstep_pending"]
+        buffer.add(**{k: torch.stack([torch.as_tensor(r[k]) for r in pending]) for k in pending[0] if k != "agent"})
+    set_generator_state(generator, state["generators"]["update"])
+    set_generator_state(collector.generator, state["generators"]["collector"])
+    set_generator_state(policy.generator, state["generators"]["policy"])
+    set_rng_state(state["rng"])
+    collector.stats = CollectorStats(**state["stats"])
+    return dict(state["loop"])

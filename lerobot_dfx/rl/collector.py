@@ -19,53 +19,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_dfx.exploration.explorers import INTERESTS
-from lerobot_dfx.exploration.scoring import (
-    NORMALIZATIONS,
-    SELECTIONS,
-    VALUES,
-    CandidateSpec,
-    exploration_terms,
-    select_candidates,
-)
+from lerobot_dfx.exploration.config import ExplorationConfig
+from lerobot_dfx.exploration.scorers import make_scorer
+from lerobot_dfx.exploration.scoring import select_candidates
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.rl.rollout import final_info_value
-
-
-@dataclass
-class ExplorationConfig:
-    # Candidates per agent M, of which p are BC-SR samples (base fed N(0, I)); the p replace p of the M.
-    m: int = 3
-    p: int = 1
-    # Weight of the critic disagreement d in e = v_bar + alpha * d_bar (0: Max-Q).
-    alpha: float = 0.5
-    # 'min' or 'mean' over the K heads for v.
-    value: str = "min"
-    # 'fleet' (over all N x M candidates), 'agent' (each agent's M: isolated agents) or 'none'.
-    normalization: str = "fleet"
-    # 'argmax' of e, or 'sample' from softmax(e / temperature) (V-GPS-like).
-    selection: str = "argmax"
-    temperature: float = 1.0
-    # What scores the candidates: 'ensemble' (the critic ensemble: DF-ExpEnse, Max-Q) or one of the baselines that
-    # choose among the same candidates with their own models, 'e3b' or 'plan2explore' (lerobot_dfx.exploration.explorers).
-    interest: str = "ensemble"
-
-    def __post_init__(self):
-        self.spec()  # M >= 1, 0 <= p <= M
-        for name, allowed in (("value", VALUES), ("normalization", NORMALIZATIONS), ("selection", SELECTIONS),
-                              ("interest", INTERESTS)):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"exploration.{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if self.selection == "sample" and self.temperature <= 0:
-            raise ValueError(f"exploration.temperature must be > 0 for 'sample', got {self.temperature}")
-
-    def spec(self) -> CandidateSpec:
-        return CandidateSpec(self.m, self.p)
-
-    @property
-    def scored(self) -> bool:
-        """Vanilla DSRL (one actor sample) executes its sample as-is: nothing to score."""
-        return not (self.m == 1 and self.p == 0)
 
 
 @dataclass
@@ -108,12 +66,11 @@ class FleetCollector:
         self.venv, self.base, self.agent, self.cfg = venv, base, agent, exploration
         # A baseline's models scoring the candidates instead of the ensemble (see lerobot_dfx.exploration.explorers), or None.
         self.explorer = explorer
-        # A shard of a distributed fleet (lerobot_dfx.rl.distributed.DistributedContext), or None: one process. With
-        # fleet normalization the shards' statistics are all-reduced at every env step, deciding agents or not.
-        self.ctx = ctx if ctx is not None and ctx.world_size > 1 else None
-        self.fleet_collective = (self.ctx is not None and exploration.scored and exploration.normalization == "fleet")
-        if self.ctx is not None and explorer is not None:
-            raise ValueError("the E3B and Plan2Explore baselines run in one process only (no distributed fleet)")
+        # What scores the candidates (None: vanilla, nothing to score). ctx: a shard of a distributed fleet
+        # (lerobot_dfx.rl.distributed.DistributedContext), or None: one process. With fleet normalization the shards'
+        # statistics are all-reduced at every env step, deciding agents or not (the scorer is then `collective`).
+        self.scorer = make_scorer(exploration, explorer, ctx)
+        self.collective = self.scorer is not None and self.scorer.collective
         self.spec = exploration.spec()
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
@@ -139,19 +96,11 @@ class FleetCollector:
         self.episode_return = np.zeros(n)
 
     # ---- one decision for a subset of agents ------------------------------------------------------------------
-    def _terms(self, q: Tensor):
-        cfg = self.cfg
-        if self.fleet_collective:
-            from lerobot_dfx.rl.distributed import distributed_exploration_terms
-
-            return distributed_exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization, self.ctx)
-        return exploration_terms(q, cfg.alpha, cfg.value, cfg.normalization)
-
     @torch.no_grad()
     def decide(self, agents: np.ndarray) -> Decision | None:
         cfg, spec, base = self.cfg, self.spec, self.base
         if len(agents) == 0:  # none of this shard's agents decides: it still adds its (empty) share to the fleet's sums
-            self._terms(torch.empty(0, spec.m, self.agent.cfg.ensemble_size))
+            self.scorer.terms(agents, None, {}, None, torch.empty(0, spec.m, self.agent.cfg.ensemble_size))
             return None
         s = base.condition({k: v[agents] for k, v in self.history.get().items()})  # [n, C]
         # [n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
@@ -159,14 +108,11 @@ class FleetCollector:
         noises, chunks = self.agent.propose_candidates(s, spec, base, generator=self.generator)
         n, m = noises.shape[:2]
         terms, q = None, None
-        if cfg.scored:
+        if self.scorer is not None:
             s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
             q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)  # one call
-            if self.explorer is None:
-                terms = self._terms(q)
-            else:
-                raw = {k: v[agents] for k, v in self.obs.items()}
-                terms = self.explorer.terms(agents, s, raw, chunks, q, cfg.value, cfg.alpha, cfg.normalization)
+            raw = {k: v[agents] for k, v in self.obs.items()}
+            terms = self.scorer.terms(agents, s, raw, chunks, q)
             chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
         else:
             chosen = torch.zeros(n, dtype=torch.long)
@@ -192,7 +138,7 @@ class FleetCollector:
         """Advance every agent by one env step; returns the replay rows of the decisions that finished (or None)."""
         chunk_len = self.base.n_action_steps
         need = np.flatnonzero(self.step_in_chunk >= chunk_len)
-        if len(need) or self.fleet_collective:
+        if len(need) or self.collective:
             self.decide(need)
         actions = self.env_chunk[np.arange(self.n), self.step_in_chunk]
         obs, reward, terminated, truncated, info = self.venv.step(actions)

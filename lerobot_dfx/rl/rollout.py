@@ -59,7 +59,13 @@ class EpisodeResult:
     env_fault: bool = False  # the episode was ended by an env fault (envs/faults.py), not by the task
 
 
-def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_keys: tuple[str, ...]) -> list[EpisodeResult]:
+def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_keys: tuple[str, ...],
+                 progress: str | None = None) -> list[EpisodeResult]:
+    """num_episodes episodes of the policy on the vector env, each env running a fixed share of them (envs that
+    finish early do not bias the rate). progress: a label for a progress bar of the episodes (None: no bar)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=num_episodes, desc=progress, unit="ep", leave=False, disable=progress is None, mininterval=1.0)
     n = venv.num_envs
     quota = np.array([num_episodes // n + (i < num_episodes % n) for i in range(n)])
     finished = np.zeros(n, dtype=int)
@@ -87,8 +93,10 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
                 fault = bool(final_info_value(info, "env_fault", i, default=False))
                 results.append(EpisodeResult(int(i), success, float(returns[i]), int(lengths[i]), fault))
                 finished[i] += 1
+                bar.update(1)
             returns[i], lengths[i], queues[i] = 0.0, 0, []
         history.push(obs, episode_start=ended)
+    bar.close()
     return results
 
 

@@ -255,7 +255,7 @@ class RerunStream:
         """
         if not self.should_log_round():
             return False
-        rr, rec = self.rr, self.rec
+        rec = self.rec
         rec.set_time(TIMELINE, sequence=int(env_steps))
         agents = np.asarray(decision.agents)
         m = int(decision.chunks.shape[1])

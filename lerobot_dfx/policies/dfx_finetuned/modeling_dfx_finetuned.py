@@ -37,13 +37,12 @@ POLICY_FILE_SUFFIXES = (".json", ".safetensors")
 
 def make_agent(algo: str, dims: dict, algo_cfg):
     """A fresh DSRL-NA or ResFiT agent for a base of the given dimensions."""
-    from lerobot_dfx.agents.dsrl import DSRLNAAgent
-    from lerobot_dfx.agents.resfit import ResFiTAgent
+    from lerobot_dfx.agents.config import algorithms
+    from lerobot_dfx.agents.config import make_agent as make_algorithm_agent
 
-    cls = {"dsrl": DSRLNAAgent, "resfit": ResFiTAgent}.get(algo)
-    if cls is None:
-        raise CheckpointError(f"unknown algo {algo!r} (expected dsrl or resfit)")
-    return cls(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], algo_cfg)
+    if algo not in algorithms():
+        raise CheckpointError(f"unknown algo {algo!r} (expected one of {', '.join(algorithms())})")
+    return make_algorithm_agent(algo_cfg, dims)
 
 
 def resolve_folder(path_or_repo_id: str | os.PathLike, revision: str | None = None, **hub_kwargs) -> Path:

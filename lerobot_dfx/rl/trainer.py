@@ -1,0 +1,298 @@
+"""The training loop of `lerobot-dfx finetune`: DSRL-NA (Algorithm 1) or ResFiT (Algorithm 2) on a frozen base,
+collecting with the DF-ExpEnse fleet collector. SB3's shape: `learn` = `collect_step` + `train`, with evaluation
+and checkpoints when due.
+
+    repeat until total_env_steps:
+        every eval_every env steps: evaluate the finetuned policy with exploration off; checkpoint when due
+        collect_step: every agent whose chunk ended decides (M candidates, p BC-SR, scored, fleet-normalized,
+            argmax); the fleet steps once; finished decisions go to the replay buffer (ResFiT: n-step rows)
+        train: per finished fleet decision round, `gradient_steps` updates of the agent (and of a baseline's models)
+
+Exploration is used for collection only; evaluation runs the finetuned policy plain. A distributed fleet runs one
+Trainer per shard: every shard collects and learns in lockstep (averaged gradients), shard 0 evaluates, logs and
+saves, every shard checkpoints its own replay buffer and RNGs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from lerobot_dfx.rl.buffer import ReplayBuffer
+from lerobot_dfx.rl.metrics import MetricsLog
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LoopState:
+    """The training loop's counters (checkpointed with the learner)."""
+
+    updates: int = 0
+    owed_updates: float = 0.0  # fractional gradient steps owed to finished decisions
+    next_eval: int = 0
+    next_checkpoint: int = 0
+    wall_offset: float = 0.0  # seconds spent by the run before it was resumed
+    last: dict = field(default_factory=dict)  # the latest update's losses
+
+
+def sample_batch(online: ReplayBuffer, offline: ReplayBuffer | None, algo_cfg, generator) -> dict:
+    """A training batch: all online, or offline_fraction of it from the demo rows (ResFiT's mixing)."""
+    size = algo_cfg.batch_size
+    if offline is None:
+        return online.sample(size, generator)
+    n_off = round(size * algo_cfg.offline_fraction)
+    on, off = online.sample(size - n_off, generator), offline.sample(n_off, generator)
+    return {k: torch.cat([on[k], off[k]]) for k in on}
+
+
+def evaluate_policy(policy, venv, episodes: int, seed: int, progress: str | None = None) -> dict:
+    """Exploration off: the finetuned policy as it would be deployed, on a vector env kept across evaluations."""
+    from lerobot_dfx.rl.rollout import run_episodes, summarize
+
+    obs_keys = tuple(policy.base.observation_keys)
+    return summarize(run_episodes(policy, venv, episodes, seed=seed, obs_keys=obs_keys, progress=progress))
+
+
+def load_demo_replay(cfg, base):
+    """The demo dataset as n-step rows for ResFiT's offline half of each batch."""
+    from lerobot_dfx.datasets.lerobot_dataset import check_dataset_fits_base, load_dataset
+    from lerobot_dfx.rl.offline import demo_replay
+
+    dataset = load_dataset(cfg.demos.repo_id, cfg.demos.root)
+    check_dataset_fits_base(dataset, base, "demo dataset (--demos.root)")
+    replay = demo_replay(dataset, base, cfg.algorithm.n_step, cfg.algorithm.gamma)
+    log.info("offline demo rows: %d (%s)", len(replay), cfg.demos.root)
+    return replay
+
+
+class Trainer:
+    """One finetune run (one shard of it under torchrun). Built in three steps: the inputs (base, envs, demos),
+    then, once they have all loaded, the run folder is replaced if asked (a bad new run keeps the old one), then
+    the learner and the outputs."""
+
+    def __init__(self, cfg, ctx, out: Path, ckpt_dir: Path, resumed=None, replace: bool = False,
+                 progress: bool = True):
+        self.cfg, self.ctx, self.out, self.ckpt_dir, self.resumed = cfg, ctx, out, ckpt_dir, resumed
+        self.world, self.main, self.progress = ctx.world_size, ctx.is_main, progress
+        self.shard_seed = cfg.seed + 1000 * ctx.rank  # each shard's own envs, candidate noises and replay sampling
+        self._load_inputs()
+        if replace and self.main:
+            shutil.rmtree(out)
+        self._make_learner()
+        self.loop = LoopState(next_checkpoint=cfg.checkpoint_every)
+        rows = self._restore() if resumed is not None else []
+        self._open_outputs(rows)
+
+    # ---- setup ---------------------------------------------------------------------------------------------------
+    def _load_inputs(self) -> None:
+        from lerobot_dfx.agents.config import make_agent
+        from lerobot_dfx.commands.evaluate import env_feature_shapes
+        from lerobot_dfx.envs import make_vector_env
+        from lerobot_dfx.policies.finetuned import agent_dims
+        from lerobot_dfx.policies.frozen_base import FrozenBase
+        from lerobot_dfx.rl.nstep import NStepAccumulator
+
+        cfg = self.cfg
+        self.base = FrozenBase.from_pretrained(cfg.base.path, num_inference_steps=cfg.num_inference_steps,
+                                               device=cfg.device, revision=cfg.base.revision)
+        self.venv = make_vector_env(cfg.task, cfg.n_envs, **cfg.env_kwargs)
+        # Made once: heavy envs (robosuite) cost seconds to create in every subprocess.
+        self.eval_venv = make_vector_env(cfg.task, cfg.eval_n_envs, **cfg.env_kwargs) if self.main else None
+        self.base.check_compatible(*env_feature_shapes(self.venv))
+        self.dims = dims = agent_dims(self.base)
+        self.agent = make_agent(cfg.algorithm, dims)
+        self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
+                                   dims["chunk_dim"])
+        # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
+        self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
+        self.offline = load_demo_replay(cfg, self.base) if cfg.uses_demos() else None
+
+    def _make_learner(self) -> None:
+        from lerobot_dfx.exploration.explorers import make_explorer
+        from lerobot_dfx.policies.finetuned import FinetunedPolicy
+        from lerobot_dfx.rl.collector import FleetCollector
+
+        cfg = self.cfg
+        self.explorer = make_explorer(cfg.exploration.interest, cfg.explorer, self.dims, cfg.n_envs,
+                                      self.venv.single_observation_space)
+        if self.world > 1:  # synchronous data-parallel learning: one agent, averaged gradients (docs/distributed.md)
+            from lerobot_dfx.rl.distributed import share_learner_
+
+            share_learner_(self.agent, self.ctx)
+        self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
+                                        explorer=self.explorer, ctx=self.ctx)
+        self.policy = FinetunedPolicy(self.base, self.agent, seed=cfg.seed)
+        self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
+
+    def _restore(self) -> list[dict]:
+        from lerobot_dfx.rl.checkpoint import restore_learner
+
+        step, state = self.resumed
+        self.loop = LoopState(**restore_learner(state, self.agent, self.explorer, self.buffer, self.collector,
+                                                self.policy, self.generator))
+        log.info("resumed %s at %d env steps (%d replay rows, %d updates)", self.out, step * self.world,
+                 len(self.buffer), self.loop.updates)
+        return state["metrics_rows"]
+
+    def _open_outputs(self, rows: list[dict]) -> None:
+        from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, attach_collector
+
+        cfg, resumed = self.cfg, self.resumed is not None
+        # A resumed run starts new episodes (envs cannot be checkpointed), seeded by where it resumed.
+        self.collector.reset(seed=self.shard_seed + self.collector.stats.env_steps if resumed else None)
+        if resumed and self.explorer is not None:
+            self.explorer.end_episodes(np.arange(cfg.n_envs))  # E3B's episodic memory belongs to the ended episodes
+        self.stream = RerunStream(cfg.rerun if self.main else RerunConfig(), run_dir=self.out, task=cfg.task,
+                                  env_kwargs=cfg.env_kwargs, n_agents=cfg.n_envs,
+                                  cameras=tuple(cfg.env_kwargs.get("cameras", ())), recording_name=self.out.name)
+        attach_collector(self.stream, self.collector)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.run_config = cfg.run_config(self.base, len(self.offline) if self.offline is not None else 0, self.world)
+        if self.main:
+            (self.out / "run_config.json").write_text(json.dumps(self.run_config, indent=2))
+        self.metrics = MetricsLog(self.out, rows) if self.main else None
+        self.t0 = time.time() - self.loop.wall_offset
+        self.bar = tqdm(total=cfg.total_env_steps, initial=self.env_steps, desc=f"finetune {cfg.method}",
+                        unit="step", disable=not (self.progress and self.main), mininterval=2.0)
+
+    # ---- the loop ------------------------------------------------------------------------------------------------
+    @property
+    def env_steps(self) -> int:
+        """Env steps of the whole fleet: every shard steps in lockstep."""
+        return self.collector.stats.env_steps * self.world
+
+    def learn(self) -> dict:
+        cfg = self.cfg
+        try:
+            while True:
+                steps = self.env_steps
+                if steps >= self.loop.next_eval or steps >= cfg.total_env_steps:
+                    self.evaluate_and_checkpoint(steps)
+                    if steps >= cfg.total_env_steps:
+                        break
+                decisions, buffered = self.collect_step()
+                if decisions and buffered >= cfg.learning_starts:
+                    self.train(decisions)
+        except RuntimeError as err:  # under torchrun, a collective failing means a shard died or cannot be reached
+            if self.world == 1:
+                raise
+            from lerobot_dfx.rl.distributed import fleet_lost
+
+            raise fleet_lost(self.ctx, err, self.env_steps, self.ckpt_dir) from err
+        finally:
+            self.close()
+        return self.finish()
+
+    def collect_step(self) -> tuple[int, int]:
+        """One env step of the fleet; the finished decisions' rows into the buffer. Returns the fleet's number of
+        finished decisions and of buffered rows (summed over the shards: every shard takes the same updates)."""
+        rows = self.collector.step()
+        self.bar.update(self.cfg.n_envs * self.world)
+        decisions = 0 if rows is None else len(rows["reward"])
+        if rows is not None and (rows := self.nstep.add(rows)) is not None:
+            self.buffer.add(**rows)
+        buffered = len(self.buffer)
+        if self.world > 1:
+            totals = self.ctx.all_reduce_sum(torch.tensor([decisions, buffered], dtype=torch.float64))
+            decisions, buffered = (int(x) for x in totals)
+        return decisions, buffered
+
+    def train(self, decisions: int) -> None:
+        """`gradient_steps` updates per finished fleet decision round (fractional rounds owed to later steps)."""
+        algo_cfg, loop = self.cfg.algorithm, self.loop
+        loop.owed_updates += algo_cfg.gradient_steps * decisions / (self.cfg.n_envs * self.world)
+        while loop.owed_updates >= 1:
+            batch = sample_batch(self.buffer, self.offline, algo_cfg, self.generator)
+            loop.last = self.agent.update(batch, self.base, self.generator)
+            if self.explorer is not None:  # the baseline's models learn at the agent's pace
+                loop.last.update(self.explorer.update(self.generator))
+            loop.updates += 1
+            loop.owed_updates -= 1
+
+    # ---- evaluation, checkpoints ---------------------------------------------------------------------------------
+    def evaluate_and_checkpoint(self, steps: int) -> None:
+        cfg = self.cfg
+        if self.main:
+            self.evaluate(steps)
+        self.loop.next_eval += cfg.eval_every
+        if cfg.checkpoint_every and (steps >= self.loop.next_checkpoint or steps >= cfg.total_env_steps):
+            while self.loop.next_checkpoint <= steps:
+                self.loop.next_checkpoint += cfg.checkpoint_every
+            self.checkpoint()
+
+    def evaluate(self, steps: int) -> dict:
+        cfg = self.cfg
+        self.agent.eval()
+        ev = evaluate_policy(self.policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
+                             progress=f"eval at {steps}" if self.progress else None)
+        self.agent.train()
+        row = {"env_steps": steps, "wall_s": round(time.time() - self.t0, 1),
+               "eval_success_rate": ev["success_rate"], "eval_success_lo": ev["success_ci95"][0],
+               "eval_success_hi": ev["success_ci95"][1], "eval_return": ev["return_mean"],
+               "eval_env_faults": ev["env_faults"], **self.collector.stats.snapshot(), **self.loop.last,
+               "updates": self.loop.updates}
+        row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
+        self.metrics.write(row)
+        self.stream.log_scalars(row)
+        self.bar.set_postfix(eval_success=f"{ev['success_rate']:.2f}")
+        log.info("env steps %d: eval success %.3f", steps, ev["success_rate"])
+        return row
+
+    def checkpoint(self) -> None:
+        from lerobot_dfx.rl.checkpoint import learner_state, save_checkpoint
+
+        rows = self.metrics.rows if self.main else []
+        state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.policy,
+                              self.generator, {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows)
+        save_checkpoint(self.ckpt_dir, self.collector.stats.env_steps, state)
+
+    # ---- the end -------------------------------------------------------------------------------------------------
+    def close(self) -> None:
+        self.bar.close()
+        if self.metrics is not None:
+            self.metrics.close()
+        self.stream.close()
+        self.venv.close()
+        if self.eval_venv is not None:
+            self.eval_venv.close()
+
+    def finish(self) -> dict:
+        """Shard 0 saves the finetuned policy and the summary (and pushes it); the other shards wait for it."""
+        from lerobot_dfx.policies.finetuned import save_finetuned
+
+        if not self.main:
+            self.ctx.barrier()  # the shared learner is the same on every shard
+            return {"output_dir": str(self.out), "rank": self.ctx.rank, "env_steps": self.env_steps}
+        save_finetuned(self.out, self.agent, self.run_config, self.dims)
+        summary = self.summary()
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        if self.world > 1:
+            self.ctx.barrier()
+        if self.cfg.push_to_hub:
+            from lerobot_dfx.policies.finetuned import push_to_finetuned
+
+            summary["hub_url"] = push_to_finetuned(self.out, self.cfg.repo_id, private=self.cfg.private)
+            log.info("pushed %s to %s", self.out, summary["hub_url"])
+        return summary
+
+    def summary(self) -> dict:
+        from lerobot_dfx.envs import get_task
+
+        cfg, rows = self.cfg, self.metrics.rows
+        first, final = rows[0], rows[-1]
+        return {"output_dir": str(self.out), "final_eval_success_rate": final["eval_success_rate"],
+                "initial_eval_success_rate": first["eval_success_rate"],
+                "final_eval_return": final["eval_return"], "initial_eval_return": first["eval_return"],
+                "metric": get_task(cfg.task).metric, "env_steps": final["env_steps"],
+                "updates": self.loop.updates, "wall_s": round(time.time() - self.t0, 1), "preset": cfg.method,
+                "algo": cfg.algo, "resumed_from": None if self.resumed is None else self.resumed[0] * self.world,
+                "world_size": self.world}
