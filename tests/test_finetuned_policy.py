@@ -1,5 +1,5 @@
 """Finetuned policies are LeRobot policies: save -> PreTrainedPolicy-style from_pretrained -> the same actions;
-LeRobot's factory, processors and eval-loop inputs; the legacy folder layout; the model card."""
+LeRobot's factory, processors and eval-loop inputs; the model card."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 from conftest import random_history, untrained_base
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig
 from lerobot_dfx.agents.resfit import ResFiTConfig
@@ -146,21 +146,11 @@ def test_self_contained_folder_moves(base_dir, tmp_path):
                        agent.policy_chunk(base.condition(history), base))
 
 
-def test_legacy_folder_still_loads(base_dir, tmp_path):
-    base = FrozenBase.from_pretrained(base_dir, num_inference_steps=3)
-    agent = trained_agent(base, "resfit")
-    legacy = tmp_path / "legacy"
-    legacy.mkdir()
-    save_file({k: v.contiguous() for k, v in agent.state_dict().items()}, str(legacy / "agent.safetensors"))
-    cfg = {"base": {"path": str(base_dir), "revision": None}, "algo": "resfit", "num_inference_steps": 3,
-           "resfit": vars(ALGOS["resfit"]), "dims": agent_dims(base)}
-    (legacy / "finetune_config.json").write_text(json.dumps(cfg))
-    assert is_finetuned_dir(legacy)
-    loaded = load_finetuned(legacy, seed=2)
-    history = random_history(base, batch=2)
-    reference = FinetunedPolicy(base, agent, seed=2)
-    assert (loaded.act(history) == reference.act(history)).all()
-
+def test_a_folder_without_a_dfx_finetuned_config_is_not_a_finetuned_policy(tmp_path):
+    (tmp_path / "finetune_config.json").write_text("{}")  # the pre-release layout is not read any more
+    assert not is_finetuned_dir(tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"type": "dfx_finetuned"}))
+    assert is_finetuned_dir(tmp_path)
 
 def test_bad_folders_give_checkpoint_errors(base_dir, tmp_path):
     from lerobot_dfx.errors import CheckpointError

@@ -7,12 +7,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 from tqdm import tqdm
 
 from lerobot_dfx.envs import get_task, make_env
 from lerobot_dfx.errors import ConfigError
 
-OBS_KEYS = ("observation.state", "observation.environment_state")
+OBS_KEYS = (OBS_STATE, OBS_ENV_STATE)
 
 
 @dataclass

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 from tqdm import tqdm
 
 from lerobot_dfx.envs import get_task
@@ -32,8 +33,6 @@ from lerobot_dfx.errors import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
 
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
 DEFAULT_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 _DEMO_NAME = re.compile(r"^demo_(\d+)$")
 

@@ -11,13 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
 from lerobot_dfx.errors import DatasetError, FeatureMismatchError
-
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
-ACTION = "action"
 
 
 def load_dataset(repo_id: str, root: str | None):

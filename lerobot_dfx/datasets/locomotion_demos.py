@@ -21,11 +21,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
 from lerobot_dfx.errors import ConfigError
 
 TASK_ENV_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
-OBS_KEYS = ("observation.state", "observation.environment_state")
+OBS_KEYS = (OBS_STATE, OBS_ENV_STATE)
 SUMMARY_NAME = "locomotion_demos_summary.json"
 EXPERT_DIR = "expert"
 

@@ -14,9 +14,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
 # gymnasium v5 observation layouts: the first n entries are positions, the rest velocities.
 POSITION_DIMS = {"Hopper-v5": 5, "Walker2d-v5": 8, "HalfCheetah-v5": 8}

@@ -25,9 +25,8 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
 PROPRIO_KEYS = ("eef_pos", "eef_quat", "gripper_qpos")
 
 

@@ -30,6 +30,7 @@ Constants of the task geometry (robosuite 1.5.2, `robosuite/environments/manipul
 from __future__ import annotations
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
 # PickPlaceCan target quadrant centre (see the module docstring for where it comes from).
 CAN_BIN_CENTER = np.array([0.1975, 0.4025])
@@ -78,7 +79,7 @@ class _PickExpert:
     # ---- helpers --------------------------------------------------------------------------------------------
     @staticmethod
     def _eef(obs) -> tuple[np.ndarray, np.ndarray]:
-        s = np.asarray(obs["observation.state"], dtype=np.float64)
+        s = np.asarray(obs[OBS_STATE], dtype=np.float64)
         return s[0:3], s[3:7]
 
     def _goto(self, phase: str):
@@ -117,7 +118,7 @@ class LiftExpert(_PickExpert):
     def reset(self, obs):
         rng = self.rng
         eef_pos, eef_quat = self._eef(obs)
-        env_state = np.asarray(obs["observation.environment_state"], dtype=np.float64)
+        env_state = np.asarray(obs[OBS_ENV_STATE], dtype=np.float64)
         self._choose_yaw(eef_quat, yaw_of(env_state[3:7]), np.pi / 2)
         self.hover = rng.uniform(0.06, 0.10)
         self.grasp_dz = rng.uniform(-0.008, 0.002)
@@ -128,7 +129,7 @@ class LiftExpert(_PickExpert):
 
     def act(self, obs) -> np.ndarray:
         eef_pos, eef_quat = self._eef(obs)
-        cube = np.asarray(obs["observation.environment_state"], dtype=np.float64)[0:3]
+        cube = np.asarray(obs[OBS_ENV_STATE], dtype=np.float64)[0:3]
         grasp = cube + np.array([*self.xy_jitter, self.grasp_dz])
         self.t_phase += 1
         if self.phase == "approach":
@@ -174,9 +175,15 @@ class CanExpert(_PickExpert):
 
     def act(self, obs) -> np.ndarray:
         eef_pos, eef_quat = self._eef(obs)
-        can = np.asarray(obs["observation.environment_state"], dtype=np.float64)[self.CAN_POS]
+        can = np.asarray(obs[OBS_ENV_STATE], dtype=np.float64)[self.CAN_POS]
         grasp = can + np.array([*self.xy_jitter, self.grasp_dz])
         self.t_phase += 1
+        if self.phase in ("approach", "descend", "close", "lift"):
+            return self._pick(eef_pos, eef_quat, grasp)
+        return self._place(eef_pos, eef_quat)
+
+    def _pick(self, eef_pos, eef_quat, grasp) -> np.ndarray:
+        """approach -> descend -> close -> lift, above and around the can's grasp point."""
         if self.phase == "approach":
             target = grasp + np.array([0.0, 0.0, self.hover])
             if (np.linalg.norm(target - eef_pos) < 0.02 and self._yaw_error(eef_quat) < 0.15) or self.t_phase > 80:
@@ -190,11 +197,13 @@ class CanExpert(_PickExpert):
             if self.t_phase >= self.close_steps:
                 self._goto("lift")
             return self._action(eef_pos, eef_quat, grasp, 1.0, speed=0.3)
-        if self.phase == "lift":
-            target = np.array([eef_pos[0], eef_pos[1], self.carry_z])
-            if eef_pos[2] > self.carry_z - 0.03 or self.t_phase > 40:
-                self._goto("via")
-            return self._action(eef_pos, eef_quat, target, 1.0)
+        target = np.array([eef_pos[0], eef_pos[1], self.carry_z])  # lift
+        if eef_pos[2] > self.carry_z - 0.03 or self.t_phase > 40:
+            self._goto("via")
+        return self._action(eef_pos, eef_quat, target, 1.0)
+
+    def _place(self, eef_pos, eef_quat) -> np.ndarray:
+        """via -> carry -> lower -> release -> retreat, over the target bin."""
         if self.phase == "via":
             target = np.array([self.via_x, self.via_y, self.carry_z])  # between the two bins (y = -0.25, 0.28)
             if np.linalg.norm(target[:2] - eef_pos[:2]) < 0.04 or self.t_phase > 50:

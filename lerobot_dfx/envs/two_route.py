@@ -26,10 +26,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
-
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
-OBS_IMAGES = "observation.images"
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 GAP_X = 0.55
 GAP_HALF_WIDTH = 0.15

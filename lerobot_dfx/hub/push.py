@@ -65,9 +65,7 @@ def _check_folder(folder: Path) -> None:
         raise HubError(f"folder {str(folder)!r} does not exist; pass --folder=<a lerobot-dfx finetune run folder>")
     missing = [n for n in ("config.json", "model.safetensors") if not (folder / n).is_file()]
     if missing:
-        hint = (" (it was written before finetuned folders became LeRobot policies: rerun finetune)"
-                if (folder / "finetune_config.json").is_file() else "")
-        raise HubError(f"{folder} is not a LeRobot policy folder: {', '.join(missing)} missing{hint}")
+        raise HubError(f"{folder} is not a LeRobot policy folder: {', '.join(missing)} missing")
 
 
 def resolve_token(token: str | None = None) -> str:

@@ -9,8 +9,7 @@ Folder layout (a LeRobot policy folder of type `dfx_finetuned`, see docs/sharing
     base/                        a copy of the frozen base's LeRobot folder (config, weights, processors)
     README.md, learning_curve.png   the model card (from the run's metrics.jsonl)
 
-Folders written before this layout (`finetune_config.json` + `agent.safetensors`, the base referenced by path or
-hub id) still load. Only JSON and safetensors are ever read.
+Only JSON and safetensors are ever read.
 """
 
 from __future__ import annotations
@@ -22,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
@@ -33,9 +31,6 @@ from lerobot_dfx.policies.frozen_base import FrozenBase
 
 log = logging.getLogger(__name__)
 
-# The legacy layout (still loaded).
-CONFIG_NAME = "finetune_config.json"
-WEIGHTS_NAME = "agent.safetensors"
 POLICY_TYPE = "dfx_finetuned"
 CARD_NAME = "README.md"
 CURVE_NAME = "learning_curve.png"
@@ -212,10 +207,10 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
     preset = run_config.get("preset")
     title = f"{config.task}: {config.algo}" + (f" / {preset}" if preset else "")
     curve = plot_learning_curve(rows, directory / CURVE_NAME, metric, title)
-    from lerobot_dfx.policies.frozen_base import _HUB_ID
+    from lerobot_dfx.hub.resolve import is_hub_id
 
-    base_is_hub = bool(config.base_source) and not Path(config.base_source).is_absolute() and bool(
-        _HUB_ID.fullmatch(config.base_source)) and not Path(config.base_source).exists()
+    base_is_hub = bool(config.base_source) and not Path(config.base_source).is_absolute() and is_hub_id(
+        config.base_source)
     front = ["---", "library_name: lerobot", "pipeline_tag: robotics", "license: apache-2.0", "tags:"]
     front += [f"- {t}" for t in ("lerobot", "robotics", "dfx_finetuned", "lerobot-dfx", config.algo, config.task) if t]
     if base_is_hub:
@@ -261,20 +256,14 @@ def _policy_type(config_file: Path) -> str | None:
 
 
 def is_finetuned_dir(path: str | os.PathLike) -> bool:
-    """A `lerobot-dfx finetune` folder (this layout or the legacy one), or a Hub id of one (cache/online)."""
+    """A `lerobot-dfx finetune` folder, or a Hub id of one (cache/online)."""
     p = Path(path).expanduser()
     if p.is_dir():
-        return (p / CONFIG_NAME).is_file() or _policy_type(p / "config.json") == POLICY_TYPE
-    from lerobot_dfx.policies.frozen_base import _HUB_ID
+        return _policy_type(p / "config.json") == POLICY_TYPE
+    from lerobot_dfx.hub.resolve import hub_file, is_hub_id
 
-    if not _HUB_ID.fullmatch(str(path)) or str(path).startswith("."):
-        return False
-    try:
-        from huggingface_hub import hf_hub_download
-
-        return _policy_type(Path(hf_hub_download(repo_id=str(path), filename="config.json"))) == POLICY_TYPE
-    except Exception:  # offline, not found, no access: not a finetuned repo as far as we can tell
-        return False
+    config_file = hub_file(str(path), "config.json") if is_hub_id(path) else None
+    return config_file is not None and _policy_type(config_file) == POLICY_TYPE
 
 
 def load_finetuned_policy(path: str | os.PathLike, device: str = "cpu", num_inference_steps: int | None = None,
@@ -303,27 +292,8 @@ def load_finetuned_policy(path: str | os.PathLike, device: str = "cpu", num_infe
 
 def load_finetuned(directory: str | Path, device: str = "cpu", num_inference_steps: int | None = None,
                    seed: int = 0, revision: str | None = None) -> FinetunedPolicy:
-    directory = Path(directory)
-    if not (directory / CONFIG_NAME).is_file():
-        policy = load_finetuned_policy(directory, device=device, num_inference_steps=num_inference_steps,
-                                       revision=revision)
-        return FinetunedPolicy(policy.base, policy.agent.eval(), seed=seed)
-    try:  # the legacy layout
-        cfg = json.loads((directory / CONFIG_NAME).read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise CheckpointError(f"{directory / CONFIG_NAME} could not be read ({err})") from err
-    base_ref = cfg["base"]
-    steps = num_inference_steps if num_inference_steps is not None else cfg.get("num_inference_steps")
-    base = FrozenBase.from_pretrained(base_ref["path"], num_inference_steps=steps, device=device,
-                                      revision=base_ref.get("revision"))
-    algo = cfg.get("algo", "dsrl")
-    algo_cfg = DSRLConfig(**cfg["agent"]) if algo == "dsrl" else ResFiTConfig(**cfg["resfit"])
-    agent = make_agent(algo, cfg["dims"], algo_cfg)
-    try:
-        agent.load_state_dict(load_file(str(directory / WEIGHTS_NAME)))
-    except Exception as err:
-        raise CheckpointError(f"{directory / WEIGHTS_NAME} could not be loaded ({type(err).__name__}: {err})") from err
-    return FinetunedPolicy(base, agent.eval(), seed=seed)
+    policy = load_finetuned_policy(directory, device=device, num_inference_steps=num_inference_steps, revision=revision)
+    return FinetunedPolicy(policy.base, policy.agent.eval(), seed=seed)
 
 
 def push_to_finetuned(folder: str | Path, repo_id: str, private: bool = False, **kwargs) -> str:

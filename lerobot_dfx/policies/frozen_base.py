@@ -16,22 +16,18 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
 from lerobot_dfx.errors import CheckpointError, ConfigError, FeatureMismatchError
 
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
-ACTION = "action"
 SUPPORTED_TYPES = ("diffusion", "dfx_flow")
-_HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
 
 
 def _policy_class(policy_type: str):
@@ -77,41 +73,12 @@ def check_inference_steps(num_inference_steps: int | None) -> None:
 
 
 def resolve_pretrained(path_or_repo_id: str | os.PathLike, revision: str | None = None) -> Path:
-    """A local directory holding config.json, model.safetensors and the processors, for a path or a hub id.
+    """A local directory holding config.json, model.safetensors and the processors, for a path or a hub id (the
+    Hub's cache serves it offline with HF_HUB_OFFLINE=1)."""
+    from lerobot_dfx.hub.resolve import resolve_folder
 
-    A hub id is resolved through huggingface_hub (its cache serves it offline with HF_HUB_OFFLINE=1). Errors
-    say what is missing and how to point at a local directory or the offline cache instead.
-    """
-    path = Path(path_or_repo_id).expanduser()
-    if path.is_dir():
-        return path
-    if not _HUB_ID.fullmatch(str(path_or_repo_id)) or str(path_or_repo_id).startswith("."):
-        raise CheckpointError(
-            f"checkpoint directory {str(path_or_repo_id)!r} does not exist; expected a folder written by "
-            "`lerobot-dfx pretrain` (config.json, model.safetensors, policy_preprocessor.json, ...) or a hub id "
-            "like 'user/name'"
-        )
-    from huggingface_hub import snapshot_download
-    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, RepositoryNotFoundError
-
-    try:
-        return Path(
-            snapshot_download(
-                repo_id=str(path_or_repo_id),
-                revision=revision,
-                allow_patterns=["*.json", "*.safetensors", "*.md"],
-            )
-        )
-    except (LocalEntryNotFoundError, OSError) as err:
-        raise CheckpointError(
-            f"cannot reach the Hugging Face Hub for {str(path_or_repo_id)!r} and it is not in the local cache "
-            f"({type(err).__name__}). Offline, either pass a local directory (--base.path=outputs/bases/... for "
-            "finetune, --policy.path=... for eval) "
-            "or download it once on a networked machine with `hf download "
-            f"{path_or_repo_id}`, copy the cache (~/.cache/huggingface/hub) here and set HF_HUB_OFFLINE=1."
-        ) from err
-    except (RepositoryNotFoundError, HfHubHTTPError) as err:
-        raise CheckpointError(f"hub repository {str(path_or_repo_id)!r} could not be fetched: {err}") from err
+    return resolve_folder(path_or_repo_id, revision, missing="checkpoint directory",
+                          flag="--base.path (finetune) or --policy.path (eval)")
 
 
 def _load_config(directory: Path, device: str, overrides: Mapping[str, object]):

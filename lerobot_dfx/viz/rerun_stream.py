@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
 from lerobot_dfx.errors import ConfigError
 
@@ -408,7 +409,7 @@ class RerunStream:
                 rec.log(f"{prefix}/{key}", rr.Scalars(float(value)))
 
     # ---- evaluation ---------------------------------------------------------------------------------------------
-    def wrap_policy(self, policy, obs_key: str = "observation.state"):
+    def wrap_policy(self, policy, obs_key: str = OBS_STATE):
         """A ChunkPolicy that logs every chunk it returns (rate-limited by `every`) under eval/ (`eval_step`)."""
         return policy if not self.enabled else _LoggingPolicy(self, policy, obs_key)
 
@@ -474,8 +475,8 @@ def attach_collector(stream: RerunStream, collector) -> None:
     def on_decision(decision):
         hist = collector.history.get()
         last = lambda key: hist[key][decision.agents, -1] if key in hist else None  # noqa: E731
-        stream.log_decision(decision, collector.stats.env_steps, collector.base, state=last("observation.state"),
-                            env_state=last("observation.environment_state"))
+        stream.log_decision(decision, collector.stats.env_steps, collector.base, state=last(OBS_STATE),
+                            env_state=last(OBS_ENV_STATE))
 
     def on_step(actions, obs, reward, terminated, truncated, info):
         steps = collector.stats.env_steps

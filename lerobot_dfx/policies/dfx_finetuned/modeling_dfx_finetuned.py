@@ -21,14 +21,13 @@ from pathlib import Path
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
+from lerobot.utils.constants import ACTION, OBS_IMAGES
 from torch import Tensor
 
 from lerobot_dfx.errors import CheckpointError
 
 from .configuration_dfx_finetuned import EMBEDDED_BASE, DfxFinetunedConfig
 
-ACTION = "action"
-OBS_IMAGES = "observation.images"
 WEIGHTS_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
 # Files of a LeRobot policy folder that are copied (the base) or loaded; never pickles.
@@ -47,30 +46,9 @@ def make_agent(algo: str, dims: dict, algo_cfg):
 
 def resolve_folder(path_or_repo_id: str | os.PathLike, revision: str | None = None, **hub_kwargs) -> Path:
     """A local folder for a finetuned policy given as a directory or a Hub id (JSON, safetensors, README, base/)."""
-    path = Path(path_or_repo_id).expanduser()
-    if path.is_dir():
-        return path
-    from lerobot_dfx.policies.frozen_base import _HUB_ID
+    from lerobot_dfx.hub import resolve
 
-    if not _HUB_ID.fullmatch(str(path_or_repo_id)) or str(path_or_repo_id).startswith("."):
-        raise CheckpointError(f"policy folder {str(path_or_repo_id)!r} does not exist (nor is it a hub id "
-                              "like 'user/name')")
-    from huggingface_hub import snapshot_download
-    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError
-
-    kwargs = {k: v for k, v in hub_kwargs.items() if k in ("cache_dir", "force_download", "token", "local_files_only")
-              and v is not None}
-    try:
-        return Path(snapshot_download(repo_id=str(path_or_repo_id), revision=revision,
-                                      allow_patterns=["*.json", "*.safetensors", "*.md"], **kwargs))
-    except (LocalEntryNotFoundError, OSError) as err:
-        raise CheckpointError(
-            f"{str(path_or_repo_id)!r} is neither a local folder nor reachable on the Hugging Face Hub, and it is "
-            f"not in the local cache ({type(err).__name__}: {err}). Pass a local folder, or download it once with "
-            f"`hf download {path_or_repo_id}` and set HF_HUB_OFFLINE=1."
-        ) from err
-    except HfHubHTTPError as err:
-        raise CheckpointError(f"hub repository {str(path_or_repo_id)!r} could not be fetched: {err}") from err
+    return resolve.resolve_folder(path_or_repo_id, revision, missing="policy folder", **hub_kwargs)
 
 
 def resolve_base_dir(config: DfxFinetunedConfig, folder: Path | None) -> Path:
