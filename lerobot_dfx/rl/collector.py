@@ -3,8 +3,10 @@
 A decision of agent n executes its chosen chunk step by step; the chunk ends after its last action or at the end
 of the episode, whichever comes first (the rest of the chunk is dropped). Agents whose chunk ended at the same env
 step decide together: their N' x M candidate noises go through the frozen base in one batched call and all
-candidate chunks through the critic ensemble in one call, and DF-ExpEnse normalizes over those N' agents (the whole
-fleet as long as the agents stay in step; an episode end mid-chunk moves an agent out of step).
+candidate chunks through the critic ensemble in one call; the exploration's scorer
+(`lerobot_dfx.exploration.scorers`) turns them into e, and each agent executes its choice. DF-ExpEnse normalizes
+over those N' agents (the whole fleet as long as the agents stay in step; an episode end mid-chunk moves an agent
+out of step).
 
 Every finished decision becomes one replay row (see `ReplayBuffer`). Terminal and truncated are kept apart: the
 critic bootstraps through a time limit, not through a terminal. At an episode end the next observation is the
