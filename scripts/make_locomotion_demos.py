@@ -47,14 +47,16 @@ def main(argv=None) -> int:
     from lerobot_dfx.datasets.locomotion_demos import LocomotionDemosConfig, make_locomotion_demos
     from lerobot_dfx.errors import ConfigError
 
-    torch.set_num_threads(args.torch_threads)
-    cfg = LocomotionDemosConfig(
-        task=args.task, algo=args.algo, train_steps=args.train_steps, learning_starts=args.learning_starts,
-        episodes=args.episodes, output_dir=args.output_dir or f"outputs/demos/{args.task}",
-        repo_id=args.repo_id or f"local/{args.task}", seed=args.seed, action_noise=args.action_noise,
-        expert_path=args.expert_path, overwrite=args.overwrite, device=args.device, log_every=args.log_every,
-    )
     try:
+        if args.torch_threads < 1:
+            raise ConfigError(f"torch_threads={args.torch_threads}: must be an integer >= 1")
+        torch.set_num_threads(args.torch_threads)
+        cfg = LocomotionDemosConfig(
+            task=args.task, algo=args.algo, train_steps=args.train_steps, learning_starts=args.learning_starts,
+            episodes=args.episodes, output_dir=args.output_dir or f"outputs/demos/{args.task}",
+            repo_id=args.repo_id or f"local/{args.task}", seed=args.seed, action_noise=args.action_noise,
+            expert_path=args.expert_path, overwrite=args.overwrite, device=args.device, log_every=args.log_every,
+        )
         summary = make_locomotion_demos(cfg)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -120,20 +120,21 @@ def test_finetune_config_value(extra, patterns, base_dir, tmp_path, capsys):
 
 
 OTHER_CONFIG_CASES = [
-    ("eval_zero_episodes", ["eval", "--episodes=0", "--output="], "eval", [r"episodes must be >= 1, got 0"]),
+    ("eval_zero_episodes", ["eval", "--episodes=0", "--output="], "eval", [r"^--episodes=0: must be an integer >= 1$"]),
     ("eval_zero_inference_steps", ["eval", "--policy.path={base}", "--num_inference_steps=0", *EVAL], "eval",
-     [r"num_inference_steps must be >= 1", "got 0"]),
+     [r"^--num_inference_steps=0: must be an integer >= 1 or null$"]),
     ("eval_unknown_device", ["eval", "--policy.path={base}", "--device=gpu", *EVAL], "eval",
      ["device 'gpu' is not a torch device", "expected cpu, cuda"]),
     pytest.param("eval_cuda_without_gpu", ["eval", "--policy.path={base}", "--device=cuda", *EVAL], "eval",
                  ["device 'cuda'", "CUDA is not available", "--device=cpu"],
                  marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")),
     ("eval_output_is_a_folder", ["eval", "--policy.path={base}", "--output={tmp}", "--episodes=1", "--n_envs=1"],
-     "eval", ["--output=.* is a folder", "expected the path of the JSON report file"]),
+     "eval", ["^--output='.*': must be the path of the JSON report file to write, not an existing folder",
+              r"\(e\.g\. --output=.*/eval\.json\)$"]),
     ("pretrain_zero_groups", ["pretrain", "--model.n_groups=0", "--dataset.root={tmp}/none", "--output_dir={tmp}/o"],
-     "pretrain", [r"model.n_groups must be >= 1, got 0"]),
+     "pretrain", [r"^--model\.n_groups=0: must be an integer >= 1$"]),
     ("pretrain_negative_lr", ["pretrain", "--lr=-1", "--dataset.root={tmp}/none", "--output_dir={tmp}/o"],
-     "pretrain", [r"lr must be > 0, got -1"]),
+     "pretrain", [r"^--lr=-1\.0: must be a finite number > 0$"]),
 ]
 
 
@@ -359,3 +360,256 @@ def test_overwrite_with_a_bad_base_keeps_the_old_run(run_dir, tmp_path, capsys):
     expect_error(*run(capsys, finetune_args(tmp_path / "no_base", out, "--overwrite=true")), "finetune",
                  "no_base' does not exist")
     assert snapshot(out) == before
+
+
+# ---- 7. every config field (issue 14): checked in its config's __post_init__, before anything runs ---------------
+# (id, command, arguments, patterns). {base}: the tiny base; {out}: an output path that must stay absent; {file}: an
+# existing file of the user's; {folder}: an existing folder of the user's. The message is
+# `--<field path>=<value>: must be <what is allowed>` (a few older messages keep their wording, see the docs).
+FI = "finetune"
+FIELD_CASES = [
+    # ResFiTConfig (--resfit.*; checked whatever --algo is)
+    ("resfit_zero_hidden", FI, ["--resfit.hidden=0"], [r"^--resfit\.hidden=0: must be an integer >= 1$"]),
+    ("resfit_negative_layers", FI, ["--resfit.layers=-1"], [r"^--resfit\.layers=-1: must be an integer >= 0$"]),
+    ("resfit_unknown_activation", FI, ["--resfit.activation=gelu"],
+     [r"^--resfit\.activation='gelu': must be one of 'tanh', 'relu', 'mish'$"]),
+    ("resfit_zero_ensemble", FI, ["--resfit.ensemble_size=0"], [r"^--resfit\.ensemble_size=0: must be an integer >= 1$"]),
+    ("resfit_zero_action_scale", FI, ["--resfit.action_scale=0"],
+     [r"^--resfit\.action_scale=0\.0: must be a finite number > 0$"]),
+    ("resfit_negative_exploration_std", FI, ["--resfit.exploration_std=-0.1"],
+     [r"^--resfit\.exploration_std=-0\.1: must be a finite number >= 0$"]),
+    ("resfit_nan_target_noise", FI, ["--resfit.target_noise_std=nan"],
+     [r"^--resfit\.target_noise_std=nan: must be a finite number >= 0$"]),
+    ("resfit_negative_noise_clip", FI, ["--resfit.target_noise_clip=-1"],
+     [r"^--resfit\.target_noise_clip=-1\.0: must be a finite number >= 0$"]),
+    ("resfit_zero_n_step", FI, ["--resfit.n_step=0"], [r"^--resfit\.n_step=0: must be an integer >= 1$"]),
+    ("resfit_gamma_above_one", FI, ["--resfit.gamma=1.5"], [r"^--resfit\.gamma=1\.5: must be a number in \(0, 1\]$"]),
+    ("resfit_zero_gamma", FI, ["--resfit.gamma=0"], [r"^--resfit\.gamma=0\.0: must be a number in \(0, 1\]$"]),
+    ("resfit_zero_critic_lr", FI, ["--resfit.critic_lr=0"], [r"^--resfit\.critic_lr=0\.0: must be a finite number > 0$"]),
+    ("resfit_nan_actor_lr", FI, ["--resfit.actor_lr=nan"], [r"^--resfit\.actor_lr=nan: must be a finite number > 0$"]),
+    ("resfit_negative_weight_decay", FI, ["--resfit.weight_decay=-1e-4"],
+     [r"^--resfit\.weight_decay=-0\.0001: must be a finite number >= 0$"]),
+    ("resfit_infinite_grad_clip", FI, ["--resfit.grad_clip=inf"],
+     [r"^--resfit\.grad_clip=inf: must be a finite number > 0$"]),
+    ("resfit_negative_tau", FI, ["--resfit.tau=-0.1"], [r"^--resfit\.tau=-0\.1: must be a number in \(0, 1\]$"]),
+    ("resfit_zero_batch", FI, ["--resfit.batch_size=0"], [r"^--resfit\.batch_size=0: must be an integer >= 1$"]),
+    ("resfit_negative_gradient_steps", FI, ["--resfit.gradient_steps=-1"],
+     [r"^--resfit\.gradient_steps=-1: must be an integer >= 0$"]),
+    ("resfit_negative_warmup", FI, ["--resfit.critic_warmup_steps=-1"],
+     [r"^--resfit\.critic_warmup_steps=-1: must be an integer >= 0$"]),
+    ("resfit_zero_actor_delay", FI, ["--resfit.actor_delay=0"], [r"^--resfit\.actor_delay=0: must be an integer >= 1$"]),
+    ("resfit_offline_fraction_one", FI, ["--resfit.offline_fraction=1"],
+     [r"^--resfit\.offline_fraction=1\.0: must be a number in \[0, 1\)$"]),
+    # ExplorerConfig (--explorer.*; checked whatever the preset is)
+    ("explorer_bad_encoder", FI, ["--explorer.encoder=resnet18"],
+     [r"^--explorer\.encoder='resnet18': must be 'state', 'torchvision:<arch>' or 'package\.module:factory'$"]),
+    ("explorer_zero_image_size", FI, ["--explorer.image_size=0"],
+     [r"^--explorer\.image_size=0: must be an integer >= 1$"]),
+    ("explorer_zero_embed_dim", FI, ["--explorer.embed_dim=0"], [r"^--explorer\.embed_dim=0: must be an integer >= 1$"]),
+    ("explorer_zero_hidden", FI, ["--explorer.hidden=0"], [r"^--explorer\.hidden=0: must be an integer >= 1$"]),
+    ("explorer_zero_layers", FI, ["--explorer.layers=0"], [r"^--explorer\.layers=0: must be an integer >= 1$"]),
+    ("explorer_zero_ridge", FI, ["--explorer.ridge=0"], [r"^--explorer\.ridge=0\.0: must be a finite number > 0$"]),
+    ("explorer_one_model", FI, ["--explorer.ensemble_size=1"],
+     [r"^--explorer\.ensemble_size must be >= 2 \(disagreement needs two models\), got 1$"]),
+    ("explorer_nan_lr", FI, ["--explorer.lr=nan"], [r"^--explorer\.lr=nan: must be a finite number > 0$"]),
+    ("explorer_zero_batch", FI, ["--explorer.batch_size=0"], [r"^--explorer\.batch_size=0: must be an integer >= 1$"]),
+    ("explorer_zero_memory", FI, ["--explorer.memory_capacity=0"],
+     [r"^--explorer\.memory_capacity=0: must be an integer >= 1$"]),
+    # RerunConfig (--rerun.*, finetune and eval)
+    ("rerun_zero_every", FI, ["--rerun.every=0"], [r"^--rerun\.every must be >= 1, got 0$"]),
+    ("rerun_negative_max_agents", FI, ["--rerun.max_agents=-1"],
+     [r"^--rerun\.max_agents=-1: must be an integer >= 0$"]),
+    ("rerun_nan_flush", FI, ["--rerun.flush_s=nan"], [r"^--rerun\.flush_s=nan: must be a finite number >= 0$"]),
+    ("rerun_connect_without_address", FI, ["--rerun.mode=connect", "--rerun.address="],
+     [r"^--rerun\.address='': must be a non-empty string$"]),
+    ("rerun_path_is_a_folder", FI, ["--rerun.mode=save", "--rerun.path={folder}"],
+     [r"^--rerun\.path='.*a_folder': must be a file to write, not an existing folder$"]),
+    # PolicyRef and DatasetConfig inside finetune
+    ("finetune_empty_base_path", FI, ["--base.path="], [r"^--base\.path='': must be a non-empty string$"]),
+    ("finetune_demos_root_is_a_file", FI, ["--demos.root={file}"],
+     [r"^--demos\.root='.*a_file\.txt': must be a LeRobotDataset folder \(or null: load repo_id from the Hub\), "
+      r"not a file$"]),
+    ("finetune_empty_demos_repo_id", FI, ["--demos.repo_id="], [r"^--demos\.repo_id='': must be a non-empty string$"]),
+    # EvalConfig
+    ("eval_zero_n_envs", "eval", ["--n_envs=0"], [r"^--n_envs=0: must be an integer >= 1$"]),
+    ("eval_negative_seed", "eval", ["--seed=-1"], [r"^--seed=-1: must be an integer >= 0$"]),
+    ("eval_empty_policy_path", "eval", ["--policy.path="], [r"^--policy\.path='': must be a non-empty string$"]),
+    ("eval_negative_rerun_flush", "eval", ["--rerun.flush_s=-1"],
+     [r"^--rerun\.flush_s=-1\.0: must be a finite number >= 0$"]),
+    # PretrainConfig, ModelConfig, DatasetConfig
+    ("pretrain_zero_steps", "pretrain", ["--steps=0"], [r"^--steps=0: must be an integer >= 1$"]),
+    ("pretrain_zero_batch", "pretrain", ["--batch_size=0"], [r"^--batch_size=0: must be an integer >= 1$"]),
+    ("pretrain_nan_lr", "pretrain", ["--lr=nan"], [r"^--lr=nan: must be a finite number > 0$"]),
+    ("pretrain_zero_lr", "pretrain", ["--lr=0"], [r"^--lr=0\.0: must be a finite number > 0$"]),
+    ("pretrain_negative_warmup", "pretrain", ["--warmup_steps=-1"], [r"^--warmup_steps=-1: must be an integer >= 0$"]),
+    ("pretrain_negative_weight_decay", "pretrain", ["--weight_decay=-1"],
+     [r"^--weight_decay=-1\.0: must be a finite number >= 0$"]),
+    ("pretrain_negative_seed", "pretrain", ["--seed=-3"], [r"^--seed=-3: must be an integer >= 0$"]),
+    ("pretrain_zero_log_every", "pretrain", ["--log_every=0"], [r"^--log_every=0: must be an integer >= 1$"]),
+    ("pretrain_zero_builtin_demos", "pretrain", ["--builtin_demos=0"], [r"^--builtin_demos=0: must be an integer >= 1$"]),
+    ("pretrain_output_dir_is_a_file", "pretrain", ["--output_dir={file}"],
+     [r"^--output_dir='.*a_file\.txt': must be a folder to write into, not an existing file$"]),
+    ("pretrain_empty_output_dir", "pretrain", ["--output_dir="], [r"^--output_dir='': must be a non-empty string$"]),
+    ("pretrain_unknown_device", "pretrain", ["--device=gpu"], ["device 'gpu' is not a torch device"]),
+    ("pretrain_even_kernel", "pretrain", ["--model.kernel_size=4"],
+     [r"^--model\.kernel_size=4: must be an odd integer >= 1$"]),
+    ("pretrain_odd_step_embedding", "pretrain", ["--model.diffusion_step_embed_dim=31"],
+     [r"^--model\.diffusion_step_embed_dim=31: must be an even integer >= 4$"]),
+    ("pretrain_tiny_step_embedding", "pretrain", ["--model.diffusion_step_embed_dim=2"],
+     [r"^--model\.diffusion_step_embed_dim=2: must be an even integer >= 4$"]),
+    ("pretrain_more_ddim_steps_than_timesteps", "pretrain", ["--model.num_inference_steps=30"],
+     [r"^--model\.num_inference_steps=30: must be <= num_train_timesteps = 20 \(DDIM\)$"]),
+    ("pretrain_zero_train_timesteps", "pretrain", ["--model.num_train_timesteps=0"],
+     [r"^--model\.num_train_timesteps=0: must be an integer >= 1$"]),
+    ("pretrain_zero_obs_steps", "pretrain", ["--model.n_obs_steps=0"], [r"^--model\.n_obs_steps=0: must be an integer >= 1$"]),
+    ("pretrain_chunk_longer_than_horizon", "pretrain", ["--model.n_action_steps=8"],
+     [r"^--model\.n_action_steps=8: must be an integer in \[1, horizon - n_obs_steps \+ 1 = 7\]$"]),
+    ("pretrain_empty_down_dims", "pretrain", ["--model.down_dims=[]"],
+     [r"^--model\.down_dims=\(\): must be a non-empty list of integers >= 1, e\.g\. \[32, 64\]$"]),
+    ("pretrain_groups_not_dividing_widths", "pretrain", ["--model.n_groups=3"],
+     [r"^--model\.n_groups=3: must be a divisor of every down_dims entry \[32, 64\]$"]),
+    ("pretrain_horizon_not_a_multiple", "pretrain", ["--model.horizon=6"],
+     [r"^--model\.horizon=6: must be a multiple of 2\*\*len\(down_dims\) = 4$"]),
+    ("pretrain_dataset_root_is_a_file", "pretrain", ["--dataset.root={file}"],
+     [r"^--dataset\.root='.*a_file\.txt': must be a LeRobotDataset folder"]),
+    # DemosConfig
+    ("demos_zero_episodes", "demos", ["--num_episodes=0"], [r"^--num_episodes=0: must be an integer >= 1$"]),
+    ("demos_negative_seed", "demos", ["--seed=-1"], [r"^--seed=-1: must be an integer >= 0$"]),
+    ("demos_output_dir_is_a_file", "demos", ["--output_dir={file}"],
+     [r"^--output_dir='.*a_file\.txt': must be a folder to write into, not an existing file$"]),
+    ("demos_empty_repo_id", "demos", ["--repo_id="], [r"^--repo_id='': must be a non-empty string$"]),
+    ("demos_task_without_expert", "demos", ["--task=hopper"], ["task 'hopper' has no scripted expert"]),
+    # SweepConfig
+    ("sweep_missing_experiment", "sweep", ["--experiment={out}.yaml"],
+     [r"^--experiment='.*\.yaml': must be an existing experiment YAML file \(configs/experiments/\*\.yaml\) "
+      r"\(this path is missing\)$"]),
+    ("sweep_experiment_is_a_folder", "sweep", ["--experiment={folder}"], [r"this path is a folder\)$"]),
+    ("sweep_negative_jobs", "sweep", ["--jobs=-1"], [r"^--jobs=-1: must be an integer >= 0$"]),
+    ("sweep_output_dir_is_a_file", "sweep", ["--output_dir={file}"],
+     [r"^--output_dir='.*a_file\.txt': must be a folder to write into, not an existing file$"]),
+    # ReportConfig
+    ("report_zero_threshold", "report", ["--threshold=0"], [r"^--threshold=0\.0: must be a number in \(0, 1\]$"]),
+    ("report_threshold_above_one", "report", ["--threshold=1.5"], [r"^--threshold=1\.5: must be a number in \(0, 1\]$"]),
+    ("report_nan_threshold", "report", ["--threshold=nan"], [r"^--threshold=nan: must be a number in \(0, 1\]$"]),
+    ("report_negative_max_env_steps", "report", ["--max_env_steps=-1"],
+     [r"^--max_env_steps=-1: must be an integer >= 0$"]),
+    ("report_out_is_a_file", "report", ["--out={file}"],
+     [r"^--out='.*a_file\.txt': must be a folder to write into, not an existing file$"]),
+    ("report_runs_is_a_file", "report", ["--runs={file}"],
+     [r"^--runs='.*a_file\.txt': must be a folder holding run folders, not a file$"]),
+    # RobomimicImportConfig
+    ("import_hdf5_path_is_a_folder", "import-robomimic", ["--hdf5_path={folder}"],
+     [r"^--hdf5_path='.*a_folder': must be a robomimic low_dim\.hdf5 file, not a folder$"]),
+    ("import_output_dir_is_a_file", "import-robomimic", ["--output_dir={file}"],
+     [r"^--output_dir='.*a_file\.txt': must be a folder to write into, not an existing file$"]),
+    ("import_empty_repo_id", "import-robomimic", ["--repo_id="], [r"^--repo_id='': must be a non-empty string$"]),
+    ("import_negative_max_demos", "import-robomimic", ["--max_demos=-1"], [r"^--max_demos=-1: must be an integer >= 0$"]),
+    # PushConfig
+    ("push_repo_id_without_namespace", "push", ["--folder={folder}", "--repo_id=run"],
+     [r"^--repo_id='run': must be 'user/name' or 'org/name'$"]),
+    ("push_folder_is_a_file", "push", ["--folder={file}", "--repo_id=user/run"],
+     [r"^--folder='.*a_file\.txt': must be a policy folder to upload, not a file$"]),
+    ("push_empty_revision", "push", ["--folder={folder}", "--repo_id=user/run", "--revision="],
+     [r"^--revision='': must be a branch name, or null for the default branch$"]),
+    ("push_empty_commit_message", "push", ["--folder={folder}", "--repo_id=user/run", "--commit_message="],
+     [r"^--commit_message='': must be a non-empty string$"]),
+]
+# Where each command writes, pointed at {out} so that "nothing was written" is checkable.
+OUTPUT_ARGS = {"finetune": [], "eval": ["--episodes=1", "--n_envs=1", "--output={out}/eval.json"],
+               "pretrain": ["--dataset.root={out}_no_demos", "--output_dir={out}"], "demos": ["--output_dir={out}"],
+               "sweep": ["--output_dir={out}"], "report": ["--runs={folder}", "--out={out}"],
+               "import-robomimic": ["--hdf5_path={file}", "--output_dir={out}"], "push": []}
+
+
+@pytest.mark.parametrize("name,command,args,patterns", FIELD_CASES, ids=[c[0] for c in FIELD_CASES])
+def test_config_field(name, command, args, patterns, base_dir, tmp_path, capsys):
+    (tmp_path / "a_file.txt").write_text("the user's own file")
+    user_folder(tmp_path / "a_folder")
+    out = tmp_path / "out"
+    values = dict(base=base_dir, out=out, file=tmp_path / "a_file.txt", folder=tmp_path / "a_folder")
+    argv = finetune_args(base_dir, out) if command == "finetune" else [command, f"--policy.path={base_dir}"] \
+        if command == "eval" else [command]
+    # the case's own arguments come last: they override the defaults given here
+    argv += [a.format(**values) for a in OUTPUT_ARGS[command] + args]
+    before = snapshot(tmp_path)
+    message = expect_error(*run(capsys, argv), command, *patterns)
+    assert snapshot(tmp_path) == before and not out.exists(), message  # nothing written, nothing of the user's lost
+
+
+# ---- 8. what the checks must not reject, and configs changed after they were made -------------------------------
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def _config_class(path: Path):
+    from lerobot_dfx.commands.demos import DemosConfig
+    from lerobot_dfx.commands.evaluate import EvalConfig
+    from lerobot_dfx.commands.finetune import FinetuneConfig
+    from lerobot_dfx.commands.pretrain import PretrainConfig
+
+    if path.parent.name in ("dsrl", "resfit"):
+        return FinetuneConfig
+    kinds = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "finetune": FinetuneConfig}
+    return next(cls for kind, cls in kinds.items() if path.stem.startswith(kind))
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.yaml")), ids=lambda p: str(p.relative_to(CONFIGS)))
+def test_every_committed_config_passes_the_field_checks(path):
+    import draccus
+
+    if path.parent.name == "experiments":  # every run of a sweep, as the finetune it launches
+        from lerobot_dfx.commands.finetune import FinetuneConfig
+        from lerobot_dfx.commands.sweep import SweepConfig, expand, load_experiment
+
+        SweepConfig(experiment=str(path))
+        runs = expand(load_experiment(path))
+        assert runs and all(draccus.parse(FinetuneConfig, args=run.args[1:]) for run in runs)
+    else:
+        draccus.parse(_config_class(path), config_path=str(path), args=[])
+
+
+def test_every_default_passes_the_field_checks():
+    from lerobot_dfx.agents.resfit import ResFiTConfig
+    from lerobot_dfx.commands.demos import DemosConfig
+    from lerobot_dfx.commands.evaluate import EvalConfig
+    from lerobot_dfx.commands.finetune import FinetuneConfig
+    from lerobot_dfx.commands.import_robomimic import RobomimicImportConfig
+    from lerobot_dfx.commands.pretrain import PretrainConfig
+    from lerobot_dfx.commands.report import ReportConfig
+    from lerobot_dfx.commands.sweep import SweepConfig
+    from lerobot_dfx.datasets.locomotion_demos import LocomotionDemosConfig
+    from lerobot_dfx.exploration.explorers import ExplorerConfig
+    from lerobot_dfx.hub.push import PushConfig
+    from lerobot_dfx.viz.rerun_stream import RerunConfig
+
+    for cls in (ResFiTConfig, ExplorerConfig, RerunConfig, EvalConfig, PretrainConfig, DemosConfig, SweepConfig,
+                ReportConfig, RobomimicImportConfig, PushConfig, LocomotionDemosConfig, FinetuneConfig):
+        cls()
+    for mode in ("off", "spawn", "connect", "save"):
+        RerunConfig(mode=mode)
+    PretrainConfig().model.__class__(type="flow", num_inference_steps=50)  # flow: no DDIM schedule to exceed
+    ResFiTConfig(layers=0, gradient_steps=0, offline_fraction=0.0, exploration_std=0.0, gamma=1.0, tau=1.0)
+    assert ResFiTConfig().validate() == [] and ExplorerConfig().validate() == []
+
+
+def test_configs_in_python_are_checked_when_made_and_again_when_changed(tmp_path):
+    from lerobot_dfx.agents.resfit import ResFiTConfig
+    from lerobot_dfx.commands.pretrain import PretrainConfig, pretrain
+    from lerobot_dfx.exploration.explorers import ExplorerConfig
+    from lerobot_dfx.validation import FieldError
+    from lerobot_dfx.viz.rerun_stream import RerunConfig
+
+    with pytest.raises(FieldError, match=r"^gamma=nan: must be a number in \(0, 1\]$"):
+        ResFiTConfig(gamma=float("nan"))
+    resfit, explorer = ResFiTConfig(), ExplorerConfig()
+    resfit.tau, explorer.ridge = 0.0, -1.0
+    assert resfit.validate() == [r"tau=0.0: must be a number in (0, 1]"]  # the lists finetune.py joins
+    assert explorer.validate() == ["explorer.ridge=-1.0: must be a finite number > 0"]
+    rerun = RerunConfig()
+    rerun.every = 0
+    with pytest.raises(FieldError, match=r"^rerun\.every must be >= 1, got 0$"):
+        rerun.validate()
+    cfg = PretrainConfig(output_dir=str(tmp_path / "o"), dataset=PretrainConfig().dataset.__class__(root=None))
+    cfg.model.n_groups = 0
+    with pytest.raises(FieldError, match=r"^model\.n_groups=0: must be an integer >= 1$"):
+        pretrain(cfg)  # re-checked before anything is loaded or written
+    assert not (tmp_path / "o").exists()

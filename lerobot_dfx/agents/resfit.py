@@ -23,8 +23,17 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_dfx.agents.networks import EnsembleMLP, mlp
+from lerobot_dfx.agents.networks import ACTIVATIONS, EnsembleMLP, mlp
 from lerobot_dfx.exploration.scoring import CandidateSpec
+from lerobot_dfx.validation import (
+    FieldError,
+    at_least,
+    in_range,
+    non_negative,
+    one_of,
+    positive,
+    recheck,
+)
 
 
 @dataclass
@@ -72,21 +81,29 @@ class ResFiTConfig:
     # Fraction of each batch drawn from the demo dataset (reference: 0.5); 0: online only.
     offline_fraction: float = 0.5
 
-    def validate(self):
-        problems = []
-        if self.action_scale <= 0:
-            problems.append(f"action_scale must be > 0, got {self.action_scale}")
-        if self.n_step < 1:
-            problems.append(f"n_step must be >= 1, got {self.n_step}")
-        if not 0.0 <= self.offline_fraction < 1.0:
-            problems.append(f"offline_fraction must be in [0, 1), got {self.offline_fraction}")
-        if min(self.exploration_std, self.target_noise_std, self.target_noise_clip) < 0:
-            problems.append("exploration_std, target_noise_std and target_noise_clip must be >= 0")
-        if self.actor_delay < 1:
-            problems.append(f"actor_delay must be >= 1, got {self.actor_delay}")
-        if not 0 < self.gamma <= 1:
-            problems.append(f"gamma must be in (0, 1], got {self.gamma}")
-        return problems
+    def __post_init__(self):
+        at_least(self, "hidden", 1)
+        at_least(self, "layers", 0)  # 0: linear networks
+        one_of(self, "activation", ACTIVATIONS)
+        at_least(self, "ensemble_size", 1)
+        positive(self, "action_scale", "critic_lr", "actor_lr", "grad_clip")
+        non_negative(self, "exploration_std", "target_noise_std", "target_noise_clip", "weight_decay")
+        at_least(self, "n_step", 1)
+        in_range(self, "gamma", 0, 1, low_open=True)
+        in_range(self, "tau", 0, 1, low_open=True)
+        at_least(self, "batch_size", 1)
+        at_least(self, "gradient_steps", 0)
+        at_least(self, "critic_warmup_steps", 0)
+        at_least(self, "actor_delay", 1)
+        in_range(self, "offline_fraction", 0, 1, high_open=True)
+
+    def validate(self) -> list[str]:
+        """Problems of a config changed after it was made ([] for one that parsed: __post_init__ checked it)."""
+        try:
+            recheck(self)
+        except FieldError as err:
+            return [err.message()]
+        return []
 
 
 class ResidualActor(nn.Module):

@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from lerobot_dfx.envs import get_task, make_env
 from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import at_least, non_empty, not_a_file, recheck
 
 OBS_KEYS = ("observation.state", "observation.environment_state")
 
@@ -30,12 +31,18 @@ class DemosConfig:
     # Replace an existing dataset in output_dir (otherwise an existing folder is an error and is left untouched).
     overwrite: bool = False
 
-    def validate(self):
-        if self.num_episodes < 1:
-            raise ConfigError(f"num_episodes must be >= 1, got {self.num_episodes}")
+    def __post_init__(self):
         spec = get_task(self.task)
         if spec.expert is None:
             raise ConfigError(f"task {self.task!r} has no scripted expert; import demos instead")
+        at_least(self, "num_episodes", 1)
+        non_empty(self, "output_dir", "repo_id")
+        not_a_file(self, "output_dir")
+        at_least(self, "seed", 0)
+
+    def validate(self) -> None:
+        """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
+        recheck(self)
 
 
 def dataset_features(env) -> dict:
@@ -53,7 +60,7 @@ def dataset_features(env) -> dict:
 
 def record_demos(cfg: DemosConfig, progress: bool = True) -> dict:
     """Record `cfg.num_episodes` expert episodes; returns a summary (episodes, frames, expert success rate)."""
-    cfg.validate()
+    recheck(cfg)  # a config changed after it was made
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     out = Path(cfg.output_dir)

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import at_least, non_empty, recheck, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream
 
 
@@ -17,6 +17,9 @@ class PolicyRef:
     path: str = "outputs/bases/two_route"
     # Hub revision (branch, tag or commit) when path is a Hub id.
     revision: str | None = None
+
+    def __post_init__(self):
+        non_empty(self, "path")
 
 
 @dataclass
@@ -41,20 +44,24 @@ class EvalConfig:
     # Stream the executed chunks and episode results to Rerun (--rerun.mode=spawn|connect|save), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)
 
-    def validate(self):
-        if self.episodes < 1:
-            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
-        if self.n_envs < 1:
-            raise ConfigError(f"n_envs must be >= 1, got {self.n_envs}")
+    def __post_init__(self):
         from lerobot_dfx.envs import get_task
-        from lerobot_dfx.policies.frozen_base import check_device, check_inference_steps
+        from lerobot_dfx.policies.frozen_base import check_device
 
         get_task(self.task)
-        check_inference_steps(self.num_inference_steps)
+        at_least(self, "episodes", 1)
+        at_least(self, "n_envs", 1)
+        at_least(self, "num_inference_steps", 1, none_ok=True)  # null: the checkpoint's own
+        at_least(self, "seed", 0)
+        # found now, not after the episodes have run
+        require(self, "output", not (self.output and Path(self.output).expanduser().is_dir()),
+                f"the path of the JSON report file to write, not an existing folder (e.g. "
+                f"--output={Path(self.output or '.') / 'eval.json'})")
         check_device(self.device)
-        if self.output and Path(self.output).is_dir():  # found now, not after the episodes have run
-            raise ConfigError(f"--output={self.output} is a folder; expected the path of the JSON report file to "
-                              f"write, e.g. --output={Path(self.output) / 'eval.json'}")
+
+    def validate(self) -> None:
+        """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
+        recheck(self)
 
 
 def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...]]:
@@ -64,8 +71,7 @@ def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...
 
 
 def evaluate(cfg: EvalConfig) -> dict:
-    cfg.validate()
-    cfg.rerun.validate()
+    recheck(cfg)  # a config changed after it was made
     from lerobot_dfx.envs import make_vector_env
     from lerobot_dfx.policies.finetuned import is_finetuned_dir, load_finetuned
     from lerobot_dfx.policies.frozen_base import FrozenBase

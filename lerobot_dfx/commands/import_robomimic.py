@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from lerobot_dfx.envs import get_task
 from lerobot_dfx.errors import ConfigError, DatasetError
+from lerobot_dfx.validation import at_least, non_empty, not_a_file, recheck, require
 
 log = logging.getLogger(__name__)
 
@@ -63,13 +64,16 @@ class RobomimicImportConfig:
     # Replace an existing dataset in output_dir (otherwise an existing folder is an error and is left untouched).
     overwrite: bool = False
 
-    def validate(self):
+    def __post_init__(self):
         if not self.hdf5_path:
             raise ConfigError("hdf5_path is empty; pass --hdf5_path=<robomimic low_dim.hdf5>")
+        require(self, "hdf5_path", not Path(self.hdf5_path).expanduser().is_dir(),
+                "a robomimic low_dim.hdf5 file, not a folder")
         if not self.output_dir:
             raise ConfigError("output_dir is empty; pass --output_dir=<folder for the LeRobotDataset>")
-        if self.max_demos < 0:
-            raise ConfigError(f"max_demos must be >= 0 (0: all demos), got {self.max_demos}")
+        not_a_file(self, "output_dir")
+        non_empty(self, "repo_id")
+        at_least(self, "max_demos", 0)  # 0: all demos
         if not self.state_keys:
             raise ConfigError(f"state_keys is empty; expected obs keys such as {', '.join(DEFAULT_STATE_KEYS)}")
         if len(set(self.state_keys)) != len(self.state_keys):
@@ -82,7 +86,10 @@ class RobomimicImportConfig:
                 f"task {self.task!r} is not a robosuite task (it has no env_name); expected one such as "
                 "robomimic_lift, robomimic_can, robomimic_square or robomimic_tool_hang"
             )
-        return spec
+
+    def validate(self) -> None:
+        """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
+        recheck(self)
 
 
 def _h5py():
@@ -219,7 +226,8 @@ def robomimic_features(state_dim: int, env_state_dim: int, action_dim: int) -> d
 
 def import_robomimic(cfg: RobomimicImportConfig, progress: bool = True) -> dict:
     """Convert `cfg.hdf5_path` into a LeRobotDataset in `cfg.output_dir`; returns a summary (demos, frames, ...)."""
-    spec = cfg.validate()
+    recheck(cfg)  # a config changed after it was made
+    spec = get_task(cfg.task)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     out = Path(cfg.output_dir)

@@ -20,6 +20,16 @@ from tqdm import tqdm
 from lerobot_dfx.datasets.lerobot_dataset import ACTION, ChunkWindows, load_dataset
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.utils import seed_everything
+from lerobot_dfx.validation import (
+    FieldError,
+    at_least,
+    non_empty,
+    non_negative,
+    not_a_file,
+    positive,
+    recheck,
+    require,
+)
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +42,11 @@ class DatasetConfig:
     repo_id: str = "local/two_route"
     # Local dataset folder. Leave empty (root=null) to load repo_id from the Hub or its offline cache.
     root: str | None = BUILTIN_DATASET_ROOT
+
+    def __post_init__(self):
+        non_empty(self, "repo_id")
+        require(self, "root", not (self.root and Path(self.root).expanduser().is_file()),
+                "a LeRobotDataset folder (or null: load repo_id from the Hub), not a file")
 
 
 @dataclass
@@ -56,6 +71,37 @@ class ModelConfig:
     num_train_timesteps: int = 20
     # Inference steps stored in the checkpoint: DDIM steps (paper: 8) or Euler steps (paper's Tool Hang: 10).
     num_inference_steps: int = 8
+
+    def __post_init__(self):
+        if self.type not in ("diffusion", "flow"):
+            raise FieldError("type", self.type, "'diffusion' or 'flow'",
+                             text=f"type must be 'diffusion' or 'flow', got {self.type!r}")
+        for name in ("n_obs_steps", "horizon", "n_groups", "num_train_timesteps", "num_inference_steps"):
+            at_least(self, name, 1)
+        self._check_unet()
+        k = 2 ** len(self.down_dims)
+        require(self, "horizon", self.horizon % k == 0, f"a multiple of 2**len(down_dims) = {k}")
+        most = self.horizon - self.n_obs_steps + 1
+        require(self, "n_action_steps", isinstance(self.n_action_steps, int) and 1 <= self.n_action_steps <= most,
+                f"an integer in [1, horizon - n_obs_steps + 1 = {most}]")
+        if self.type == "diffusion":  # DDIM cannot take more steps than the schedule has
+            require(self, "num_inference_steps", self.num_inference_steps <= self.num_train_timesteps,
+                    f"<= num_train_timesteps = {self.num_train_timesteps} (DDIM)")
+
+    def _check_unet(self):
+        """The U-Net's own constraints (LeRobot's conv U-Net, also used by the flow policy)."""
+        dims = self.down_dims
+        require(self, "down_dims", len(dims) > 0 and all(isinstance(d, int) and d >= 1 for d in dims),
+                "a non-empty list of integers >= 1, e.g. [32, 64]")
+        require(self, "n_groups", all(d % self.n_groups == 0 for d in dims),
+                f"a divisor of every down_dims entry {list(dims)}")
+        # An even kernel makes each convolution one step longer than its input (padding kernel_size // 2).
+        require(self, "kernel_size", isinstance(self.kernel_size, int) and self.kernel_size >= 1
+                and self.kernel_size % 2 == 1, "an odd integer >= 1")
+        # The sinusoidal step embedding has dim // 2 frequencies (dim // 2 - 1 in a denominator) and dim outputs.
+        e = self.diffusion_step_embed_dim
+        require(self, "diffusion_step_embed_dim", isinstance(e, int) and e >= 4 and e % 2 == 0,
+                "an even integer >= 4")
 
 
 @dataclass
@@ -85,40 +131,24 @@ class PretrainConfig:
     # Torch device.
     device: str = "cpu"
 
-    def validate(self):
-        m = self.model
-        if m.type not in ("diffusion", "flow"):
-            raise ConfigError(f"model.type must be 'diffusion' or 'flow', got {m.type!r}")
-        if self.steps < 1 or self.batch_size < 1:
-            raise ConfigError(f"steps and batch_size must be >= 1, got steps={self.steps}, batch_size={self.batch_size}")
-        if not self.lr > 0:
-            raise ConfigError(f"lr must be > 0, got {self.lr}")
-        if self.warmup_steps < 0 or self.weight_decay < 0:
-            raise ConfigError(f"warmup_steps and weight_decay must be >= 0, got warmup_steps={self.warmup_steps}, "
-                              f"weight_decay={self.weight_decay}")
-        if self.log_every < 1:
-            raise ConfigError(f"log_every must be >= 1, got {self.log_every}")
-        for name in ("n_obs_steps", "horizon", "kernel_size", "n_groups", "diffusion_step_embed_dim",
-                     "num_train_timesteps", "num_inference_steps"):
-            if getattr(m, name) < 1:
-                raise ConfigError(f"model.{name} must be >= 1, got {getattr(m, name)}")
-        if not m.down_dims or any(d < 1 for d in m.down_dims):
-            raise ConfigError(f"model.down_dims must be a non-empty list of positive widths, e.g. [32,64]; got "
-                              f"{list(m.down_dims)}")
-        if m.horizon % (2 ** len(m.down_dims)) != 0:
-            raise ConfigError(
-                f"model.horizon={m.horizon} must be a multiple of 2**len(down_dims)={2 ** len(m.down_dims)}"
-            )
-        if not 1 <= m.n_action_steps <= m.horizon - m.n_obs_steps + 1:
-            raise ConfigError(
-                f"model.n_action_steps={m.n_action_steps} must be in [1, horizon - n_obs_steps + 1 = "
-                f"{m.horizon - m.n_obs_steps + 1}]"
-            )
-        if any(d % m.n_groups for d in m.down_dims):
-            raise ConfigError(f"every model.down_dims entry must be divisible by n_groups={m.n_groups}, got {m.down_dims}")
+    def __post_init__(self):
+        at_least(self, "steps", 1)
+        at_least(self, "batch_size", 1)
+        positive(self, "lr")
+        at_least(self, "warmup_steps", 0)
+        non_negative(self, "weight_decay")
+        at_least(self, "seed", 0)
+        at_least(self, "log_every", 1)
+        at_least(self, "builtin_demos", 1)
+        non_empty(self, "output_dir")
+        not_a_file(self, "output_dir")
         from lerobot_dfx.policies.frozen_base import check_device
 
         check_device(self.device)
+
+    def validate(self) -> None:
+        """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
+        recheck(self)
 
 
 def build_policy_config(cfg: PretrainConfig, dataset_features: dict):
@@ -151,7 +181,7 @@ def build_policy_config(cfg: PretrainConfig, dataset_features: dict):
 
 
 def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
-    cfg.validate()
+    recheck(cfg)  # a config changed after it was made
     out = Path(cfg.output_dir)
     if out.exists() and any(out.iterdir()) and not cfg.overwrite:
         raise ConfigError(f"{out} already exists; pass --overwrite=true to replace it or choose another --output_dir")

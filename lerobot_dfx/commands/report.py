@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import at_least, in_range, not_a_file, recheck, require
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +49,13 @@ class ReportConfig:
     copy_runs: bool = True
     # Method order in tables and plots (others follow alphabetically).
     order: list[str] = field(default_factory=lambda: ["dfexpense", "vanilla", "maxq", "e3b_state", "plan2explore"])
+
+    def __post_init__(self):
+        require(self, "runs", not (self.runs and Path(self.runs).expanduser().is_file()),
+                "a folder holding run folders, not a file")
+        not_a_file(self, "out")
+        in_range(self, "threshold", 0, 1, low_open=True)
+        at_least(self, "max_env_steps", 0)  # 0: the smallest final budget
 
 
 @dataclass
@@ -181,8 +189,7 @@ def report(cfg: ReportConfig) -> dict:
         raise ConfigError(f"--runs: no such folder {root}")
     if not cfg.out:
         raise ConfigError("--out=<folder> is required (e.g. docs/results/<experiment>)")
-    if not 0 < cfg.threshold <= 1:
-        raise ConfigError(f"--threshold must be in (0, 1], got {cfg.threshold}")
+    recheck(cfg)  # a config changed after it was made
     runs = find_runs(root)
     if not runs:
         raise ConfigError(f"no finetune runs under {root} (a run folder holds metrics.jsonl and run_config.json)")

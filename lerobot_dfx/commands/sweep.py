@@ -36,6 +36,7 @@ from pathlib import Path
 import yaml
 
 from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import at_least, existing_file, not_a_file, recheck
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,11 @@ class SweepConfig:
     rerun_changed: bool = False
     # Replaces the experiment's output_dir.
     output_dir: str = ""
+
+    def __post_init__(self):
+        existing_file(self, "experiment", "experiment YAML file (configs/experiments/*.yaml)")
+        at_least(self, "jobs", 0)  # 0: one per CPU core
+        not_a_file(self, "output_dir")
 
 
 @dataclass
@@ -164,6 +170,7 @@ def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object]:
 
 
 def sweep(cfg: SweepConfig) -> dict:
+    recheck(cfg)  # a config changed after it was made
     spec = load_experiment(cfg.experiment)
     runs = [r for r in expand(spec, cfg.output_dir) if cfg.only in r.name]
     states = {r.name: status(r) for r in runs}

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import at_least, non_empty, non_negative, not_a_file, recheck
 
 TASK_ENV_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
 OBS_KEYS = ("observation.state", "observation.environment_state")
@@ -59,19 +60,26 @@ class LocomotionDemosConfig:
     # Print training progress every this many env steps (0: never).
     log_every: int = 5_000
 
-    def validate(self):
+    def __post_init__(self):
         if self.task not in TASK_ENV_IDS:
             raise ConfigError(f"task must be one of {', '.join(TASK_ENV_IDS)}, got {self.task!r}")
         if self.algo not in ("sac", "td3"):
             raise ConfigError(f"algo must be 'sac' or 'td3', got {self.algo!r}")
-        if self.episodes < 1:
-            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
-        if self.expert_path is None and self.train_steps < 1:
-            raise ConfigError(f"train_steps must be >= 1, got {self.train_steps}")
-        if self.action_noise < 0:
-            raise ConfigError(f"action_noise must be >= 0, got {self.action_noise}")
+        if self.expert_path is None:
+            at_least(self, "train_steps", 1)
+        at_least(self, "learning_starts", 0)
+        at_least(self, "episodes", 1)
+        non_empty(self, "output_dir", "repo_id")
+        not_a_file(self, "output_dir")
+        at_least(self, "seed", 0)
+        non_negative(self, "action_noise")
+        at_least(self, "log_every", 0)  # 0: never
         if self.expert_path is not None and not Path(self.expert_path).is_file():
             raise ConfigError(f"expert_path {self.expert_path} is not a file")
+
+    def validate(self) -> None:
+        """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
+        recheck(self)
 
 
 def _algo_class(algo: str):
@@ -173,7 +181,7 @@ def record_expert(model, cfg: LocomotionDemosConfig, out: Path) -> dict:
 
 def make_locomotion_demos(cfg: LocomotionDemosConfig, verbose: bool = True) -> dict:
     """Train (or load) a medium expert, save it under output_dir/expert/, record demos; returns the summary."""
-    cfg.validate()
+    recheck(cfg)  # a config changed after it was made
     out = Path(cfg.output_dir)
     if out.exists() and not cfg.overwrite:
         raise ConfigError(f"{out} already exists; pass --overwrite to replace it or choose another --output_dir")

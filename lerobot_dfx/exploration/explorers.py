@@ -15,6 +15,7 @@ collector (see `CandidateExplorer`): `terms` at a decision, `observe` when decis
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -23,8 +24,10 @@ import torch
 from torch import Tensor
 
 from lerobot_dfx.exploration.scoring import ExplorationTerms
+from lerobot_dfx.validation import FieldError, at_least, positive, recheck, require
 
 INTERESTS = ("ensemble", "e3b", "plan2explore")
+_ENCODER_SPEC = re.compile(r"[A-Za-z_][\w.]*:[\w.]+")  # torchvision:<arch> or package.module:factory
 
 
 @dataclass
@@ -56,19 +59,24 @@ class ExplorerConfig:
     # Transitions kept for training the models (x, a, x'), one per finished decision.
     memory_capacity: int = 100_000
 
-    def validate(self) -> list[str]:
-        problems = []
+    def __post_init__(self):
+        require(self, "encoder", self.encoder == "state" or _ENCODER_SPEC.fullmatch(self.encoder or "") is not None,
+                "'state', 'torchvision:<arch>' or 'package.module:factory'")
         for name in ("embed_dim", "hidden", "layers", "batch_size", "memory_capacity", "image_size"):
-            if getattr(self, name) < 1:
-                problems.append(f"explorer.{name} must be >= 1, got {getattr(self, name)}")
-        if self.ensemble_size < 2:
-            problems.append(f"explorer.ensemble_size must be >= 2 (disagreement needs two models), got "
-                            f"{self.ensemble_size}")
-        if self.ridge <= 0:
-            problems.append(f"explorer.ridge must be > 0, got {self.ridge}")
-        if self.lr <= 0:
-            problems.append(f"explorer.lr must be > 0, got {self.lr}")
-        return problems
+            at_least(self, name, 1)
+        if not (isinstance(self.ensemble_size, int) and self.ensemble_size >= 2):
+            raise FieldError("ensemble_size", self.ensemble_size, "an integer >= 2 (disagreement needs two models)",
+                             text=f"ensemble_size must be >= 2 (disagreement needs two models), got "
+                                  f"{self.ensemble_size}")
+        positive(self, "ridge", "lr")
+
+    def validate(self) -> list[str]:
+        """Problems of a config changed after it was made ([] for one that parsed: __post_init__ checked it)."""
+        try:
+            recheck(self)
+        except FieldError as err:
+            return [err.message("explorer.")]
+        return []
 
 
 class CandidateExplorer(Protocol):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot_dfx.errors import DfxError
+from lerobot_dfx.validation import non_empty, require
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +46,16 @@ class PushConfig:
     # Hub token. Prefer leaving this empty: HF_TOKEN or the `hf auth login` token is used (a token on the command
     # line ends up in shell history).
     token: str | None = None
+
+    def __post_init__(self):
+        # Empty folder and repo_id are the defaults; push_folder names them when they are missing.
+        require(self, "folder", not (self.folder and Path(self.folder).expanduser().is_file()),
+                "a policy folder to upload, not a file")
+        require(self, "repo_id", not self.repo_id or _REPO_ID.fullmatch(self.repo_id) is not None,
+                "'user/name' or 'org/name'")
+        require(self, "revision", self.revision is None or bool(self.revision.strip()),
+                "a branch name, or null for the default branch")
+        non_empty(self, "commit_message")
 
 
 def files_to_upload(folder: str | Path) -> list[str]:

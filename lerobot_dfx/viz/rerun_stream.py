@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import FieldError, at_least, non_empty, non_negative, not_a_folder, recheck
 
 MODES = ("off", "spawn", "connect", "save")
 TERMS = ("v", "d", "v_bar", "d_bar", "e")
@@ -65,16 +65,21 @@ class RerunConfig:
     # seconds (and at the end): one Rerun call per entity instead of one per value. 0: at every logged round.
     flush_s: float = 2.0
 
-    def validate(self) -> None:
-        """ConfigError for a bad value (called by finetune/eval before anything is built, and by RerunStream)."""
+    def __post_init__(self):
         if self.mode not in MODES:
-            raise ConfigError(f"rerun.mode must be one of {', '.join(MODES)}; got {self.mode!r}")
-        if self.every < 1:
-            raise ConfigError(f"rerun.every must be >= 1, got {self.every}")
-        if self.max_agents < 0:
-            raise ConfigError(f"rerun.max_agents must be >= 0 (0: all agents), got {self.max_agents}")
-        if self.flush_s < 0:
-            raise ConfigError(f"rerun.flush_s must be >= 0, got {self.flush_s}")
+            raise FieldError("mode", self.mode, "one of " + ", ".join(MODES),
+                             text=f"mode must be one of {', '.join(MODES)}; got {self.mode!r}")
+        if not (isinstance(self.every, int) and self.every >= 1):
+            raise FieldError("every", self.every, "an integer >= 1", text=f"every must be >= 1, got {self.every}")
+        at_least(self, "max_agents", 0)  # 0: all agents
+        non_negative(self, "flush_s")
+        if self.mode == "connect":
+            non_empty(self, "address")
+        not_a_folder(self, "path")
+
+    def validate(self) -> None:
+        """Re-check a config changed after it was made (one that parsed was checked by __post_init__)."""
+        recheck(self, "rerun.")
 
     @property
     def enabled(self) -> bool:
@@ -255,7 +260,7 @@ class RerunStream:
         """
         if not self.should_log_round():
             return False
-        rr, rec = self.rr, self.rec
+        rec = self.rec
         rec.set_time(TIMELINE, sequence=int(env_steps))
         agents = np.asarray(decision.agents)
         m = int(decision.chunks.shape[1])
