@@ -613,3 +613,32 @@ def test_configs_in_python_are_checked_when_made_and_again_when_changed(tmp_path
     with pytest.raises(FieldError, match=r"^model\.n_groups=0: must be an integer >= 1$"):
         pretrain(cfg)  # re-checked before anything is loaded or written
     assert not (tmp_path / "o").exists()
+
+
+# scripts/make_locomotion_demos.py (its own argparse CLI over LocomotionDemosConfig): exit 2, one `error:` line.
+LOCOMOTION_CASES = [
+    ("negative_torch_threads", ["--torch_threads=-1"], r"^error: torch_threads=-1: must be an integer >= 1$"),
+    ("negative_learning_starts", ["--learning_starts=-1"], r"^error: learning_starts=-1: must be an integer >= 0$"),
+    ("zero_episodes", ["--episodes=0"], r"^error: episodes=0: must be an integer >= 1$"),
+    ("negative_seed", ["--seed=-1"], r"^error: seed=-1: must be an integer >= 0$"),
+    ("nan_action_noise", ["--action_noise=nan"], r"^error: action_noise=nan: must be a finite number >= 0$"),
+    ("negative_log_every", ["--log_every=-5"], r"^error: log_every=-5: must be an integer >= 0$"),
+    ("output_dir_is_a_file", ["--output_dir={file}"],
+     r"^error: output_dir='.*a_file\.txt': must be a folder to write into, not an existing file$"),
+]
+
+
+@pytest.mark.parametrize("args,pattern", [c[1:] for c in LOCOMOTION_CASES], ids=[c[0] for c in LOCOMOTION_CASES])
+def test_locomotion_demos_script_field(args, pattern, tmp_path, capsys):
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_locomotion_demos.py"
+    spec = importlib.util.spec_from_file_location("make_locomotion_demos", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    (tmp_path / "a_file.txt").write_text("the user's own file")
+    before = snapshot(tmp_path)
+    argv = [f"--output_dir={tmp_path / 'out'}", "--train_steps=1", *(a.format(file=tmp_path / "a_file.txt") for a in args)]
+    assert module.main(argv) == 2
+    assert re.search(pattern, capsys.readouterr().err.strip().splitlines()[-1])
+    assert snapshot(tmp_path) == before and not (tmp_path / "out").exists()
