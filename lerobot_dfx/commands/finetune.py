@@ -151,15 +151,10 @@ class FinetuneConfig:
         if self.uses_demos() and self.demos.root == BUILTIN_DATASET_ROOT and self.task != "two_route":
             raise ConfigError(f"--algorithm.type=resfit mixes demos into its batches: pass --demos.root=<the {self.task}"
                               " demo LeRobotDataset> (and --demos.repo_id), or --algorithm.offline_fraction=0")
-        if exploration.interest != "ensemble" and (problems := self.explorer.validate()):
-            raise ConfigError("; ".join(problems))
-        if isinstance(self.algorithm, ResFiTConfig) and (problems := self.algorithm.validate()):
-            raise ConfigError("algorithm: " + "; ".join(problems))
         if self.push_to_hub and not self.repo_id:
             raise ConfigError("--push_to_hub=true needs --repo_id=<user or org>/<name>")
         if self.resume and self.overwrite:
             raise ConfigError("--resume=true continues the run in output_dir, --overwrite=true replaces it: pass one")
-        self.rerun.validate()
 
     @property
     def method(self) -> str:
