@@ -180,6 +180,27 @@ def build_policy_config(cfg: PretrainConfig, dataset_features: dict):
     return DiffusionConfig(noise_scheduler_type="DDIM", num_train_timesteps=m.num_train_timesteps, **common)
 
 
+def normalized_batch(raw: dict, normalizer, device: str) -> dict:
+    """A sampled window batch through the policy's normalizer, as the policy's forward takes it."""
+    from lerobot.processor import TransitionKey
+
+    obs = {k: v for k, v in raw.items() if k.startswith("observation.")}
+    normalized = normalizer({TransitionKey.OBSERVATION: obs, TransitionKey.ACTION: raw[ACTION]})
+    batch = {**normalized[TransitionKey.OBSERVATION], ACTION: normalized[TransitionKey.ACTION],
+             "action_is_pad": raw["action_is_pad"]}
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def save_policy_folder(out: Path, policy, preprocessor, postprocessor) -> None:
+    """A LeRobot policy folder (config, weights, processors) in `out`, replacing what was there."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    policy.save_pretrained(out)
+    preprocessor.save_pretrained(out)
+    postprocessor.save_pretrained(out)
+
+
 def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     recheck(cfg)  # a config changed after it was made
     out = Path(cfg.output_dir)
@@ -195,7 +216,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     dataset = load_dataset(cfg.dataset.repo_id, cfg.dataset.root)
     policy_cfg = build_policy_config(cfg, dataset.meta.features)
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-    from lerobot.processor import NormalizerProcessorStep, TransitionKey, make_default_pre_post_processors
+    from lerobot.processor import NormalizerProcessorStep, make_default_pre_post_processors
 
     from lerobot_dfx.policies.flow import FlowMatchingPolicy
 
@@ -213,12 +234,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     history, running, t0 = [], 0.0, time.time()
     bar = tqdm(range(1, cfg.steps + 1), desc="pretrain", disable=not progress, unit="step", mininterval=2.0)
     for step in bar:
-        raw = windows.sample(cfg.batch_size, generator)
-        obs = {k: v for k, v in raw.items() if k.startswith("observation.")}
-        normalized = normalizer({TransitionKey.OBSERVATION: obs, TransitionKey.ACTION: raw[ACTION]})
-        batch = {**normalized[TransitionKey.OBSERVATION], ACTION: normalized[TransitionKey.ACTION],
-                 "action_is_pad": raw["action_is_pad"]}
-        batch = {k: v.to(cfg.device) for k, v in batch.items()}
+        batch = normalized_batch(windows.sample(cfg.batch_size, generator), normalizer, cfg.device)
         loss, _ = policy.forward(batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -233,12 +249,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
             log.info("step %d loss %.4f", step, running / n)
             running = 0.0
     policy.eval()
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    policy.save_pretrained(out)
-    preprocessor.save_pretrained(out)
-    postprocessor.save_pretrained(out)
+    save_policy_folder(out, policy, preprocessor, postprocessor)
     summary = {
         "output_dir": str(out), "dataset": {"repo_id": cfg.dataset.repo_id, "root": cfg.dataset.root},
         "episodes": dataset.meta.total_episodes, "frames": dataset.meta.total_frames,
