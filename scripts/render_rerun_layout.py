@@ -54,32 +54,22 @@ def latest(rows, t):
     return before[-1][1] if before else None
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("rrd")
-    parser.add_argument("--out", default="docs/images/rerun_layout.png")
-    parser.add_argument("--agents", type=int, default=4)
-    args = parser.parse_args()
-    scalars = load_scalars(args.rrd)
-    spatial, static = read_spatial(args.rrd)
-    agents = [n for n in range(args.agents) if f"fleet/agent_{n}/paths" in spatial]
-    # The time cursor: the last logged decision round of agent 0.
-    t_cursor = spatial[f"fleet/agent_{agents[0]}/paths"][-1][0] if agents else 0
+STYLE = dict(color="#d0d0d0", fontsize=9)
 
-    fig = plt.figure(figsize=(18, 9.5))
-    fig.patch.set_facecolor("#1b1d21")
-    grid = fig.add_gridspec(3, 7, width_ratios=[1, 1, 0.12, 1.6, 0.12, 1.4, 0.05], hspace=0.45, wspace=0.25,
-                            left=0.03, right=0.99, top=0.93, bottom=0.06)
-    style = dict(color="#d0d0d0", fontsize=9)
 
-    def panel(ax, title):
-        ax.set_facecolor("#24272c")
-        ax.set_title(title, loc="left", **style)
-        ax.tick_params(colors="#a0a0a0", labelsize=7)
-        for s in ax.spines.values():
-            s.set_color("#40444a")
-        return ax
+def panel(ax, title):
+    """A dark panel with a title, like the viewer's."""
+    ax.set_facecolor("#24272c")
+    ax.set_title(title, loc="left", **STYLE)
+    ax.tick_params(colors="#a0a0a0", labelsize=7)
+    for s in ax.spines.values():
+        s.set_color("#40444a")
+    return ax
 
+
+def draw_candidate_paths(fig, grid, panel, ctx):
+    """The 2x2 grid of agents' candidate paths (top-down: TwoRoute is planar)."""
+    agents, scalars, spatial, static, t_cursor = (ctx[k] for k in ("agents", "scalars", "spatial", "static", "t_cursor"))
     # Left: candidate paths, a 2x2 grid of 3D views (top-down here: TwoRoute is planar).
     cells = [grid[0:1, 0], grid[0:1, 1], grid[1:2, 0], grid[1:2, 1]]
     for cell, n in zip(cells, agents, strict=False):
@@ -115,6 +105,11 @@ def main():
         leg = ax.legend(fontsize=6, loc="lower left", facecolor="#24272c", edgecolor="#40444a", labelcolor="#d0d0d0")
         leg.set_alpha(0.9)
 
+
+
+def draw_agent0_scores(fig, grid, panel, ctx):
+    """The latest candidates' e over time for agent 0 (the time cursor is the red line)."""
+    agents, scalars, spatial, static, t_cursor = (ctx[k] for k in ("agents", "scalars", "spatial", "static", "t_cursor"))
     # Left bottom: the latest candidates' e over time for agent 0 (the time panel's cursor is the red line).
     ax = panel(fig.add_subplot(grid[2, 0:2]), "candidate scores: e (tab; v_bar, d_bar, v, d alike)")
     for m in range(8):
@@ -126,6 +121,11 @@ def main():
     ax.axvline(t_cursor, color="#e04040", lw=1)
     ax.legend(fontsize=6, facecolor="#24272c", edgecolor="#40444a", labelcolor="#d0d0d0")
 
+
+
+def draw_fleet_panels(fig, grid, panel, ctx):
+    """Scores of every agent, chosen candidates, executed actions."""
+    agents, scalars, spatial, static, t_cursor = (ctx[k] for k in ("agents", "scalars", "spatial", "static", "t_cursor"))
     # Middle: chosen candidate, executed actions, scores of all agents.
     ax = panel(fig.add_subplot(grid[0, 3]), "candidate scores: e, every agent and candidate")
     for key in sorted(k for k in scalars if k.endswith("/e") and "/candidates/" in k):
@@ -150,6 +150,11 @@ def main():
                 ax.plot(t, v[:, d], ".", ms=1.5, label=f"agent {n} a[{d}]")
     ax.axvline(t_cursor, color="#e04040", lw=1)
 
+
+
+def draw_training_panels(fig, grid, panel, ctx):
+    """Training curves, episodes and the episode log."""
+    agents, scalars, spatial, static, t_cursor = (ctx[k] for k in ("agents", "scalars", "spatial", "static", "t_cursor"))
     # Right: training, episodes, episode log.
     ax = panel(fig.add_subplot(grid[0, 5]), "training")
     for key in ("train/eval_success_rate", "train/q_action_loss", "train/actor_loss", "train/temperature",
@@ -174,6 +179,28 @@ def main():
         ok = "success" in text and "failure" not in text
         ax.text(0.02, 0.92 - i * 0.105, f"{t:>6}  {text}", transform=ax.transAxes, fontsize=7, family="monospace",
                 color="#8fd18f" if ok else "#e0b060")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("rrd")
+    parser.add_argument("--out", default="docs/images/rerun_layout.png")
+    parser.add_argument("--agents", type=int, default=4)
+    args = parser.parse_args()
+    scalars = load_scalars(args.rrd)
+    spatial, static = read_spatial(args.rrd)
+    agents = [n for n in range(args.agents) if f"fleet/agent_{n}/paths" in spatial]
+    # The time cursor: the last logged decision round of agent 0.
+    t_cursor = spatial[f"fleet/agent_{agents[0]}/paths"][-1][0] if agents else 0
+
+    fig = plt.figure(figsize=(18, 9.5))
+    fig.patch.set_facecolor("#1b1d21")
+    grid = fig.add_gridspec(3, 7, width_ratios=[1, 1, 0.12, 1.6, 0.12, 1.4, 0.05], hspace=0.45, wspace=0.25,
+                            left=0.03, right=0.99, top=0.93, bottom=0.06)
+
+    ctx = dict(agents=agents, scalars=scalars, spatial=spatial, static=static, t_cursor=t_cursor)
+    for draw in (draw_candidate_paths, draw_agent0_scores, draw_fleet_panels, draw_training_panels):
+        draw(fig, grid, panel, ctx)
     fig.suptitle(f"Rerun exploration layout (matplotlib rendering of {Path(args.rrd).name}; cursor at env step "
                  f"{t_cursor})", color="#e0e0e0", fontsize=11)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
