@@ -18,7 +18,8 @@ TINY_MODEL = dict(down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=8)
 
 
 def tiny_pretrain(dataset_root: Path, out: Path, model_type: str = "diffusion", steps: int = 30):
-    from lerobot_dfx.commands.pretrain import DatasetConfig, ModelConfig, PretrainConfig, pretrain
+    from lerobot_dfx.commands.pretrain import ModelConfig, PretrainConfig, pretrain
+    from lerobot_dfx.config_types import DatasetConfig
 
     cfg = PretrainConfig(
         dataset=DatasetConfig(repo_id="local/test", root=str(dataset_root)),

@@ -34,7 +34,8 @@ def test_demos_pretrain_eval_end_to_end(tmp_path, capsys):
 
 
 def test_eval_repeats_with_the_same_seed(tiny_base_dir, tmp_path):
-    from lerobot_dfx.commands.evaluate import EvalConfig, PolicyRef, evaluate
+    from lerobot_dfx.commands.evaluate import EvalConfig, evaluate
+    from lerobot_dfx.config_types import PolicyRef
 
     runs = [evaluate(EvalConfig(policy=PolicyRef(str(tiny_base_dir)), episodes=6, n_envs=3, seed=s, output=""))
             for s in (7, 7)]

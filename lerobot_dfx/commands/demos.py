@@ -10,6 +10,7 @@ import numpy as np
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 from tqdm import tqdm
 
+from lerobot_dfx.config_types import BUILTIN_DATASET_ROOT
 from lerobot_dfx.envs import get_task, make_env
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.validation import at_least, non_empty, not_a_file, recheck
@@ -24,7 +25,7 @@ class DemosConfig:
     # Number of episodes to record. Failed episodes are kept: the expert's failures are part of its behaviour.
     num_episodes: int = 200
     # Folder the LeRobotDataset is written to.
-    output_dir: str = "outputs/demos/two_route"
+    output_dir: str = BUILTIN_DATASET_ROOT
     # Dataset name stored in its metadata (the repo id it would have on the Hub).
     repo_id: str = "local/two_route"
     # Seed of the env resets and of the expert's route choices and action noise.

@@ -7,19 +7,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lerobot_dfx.validation import at_least, non_empty, recheck, require
+from lerobot_dfx.config_types import PolicyRef
+from lerobot_dfx.validation import at_least, recheck, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream
-
-
-@dataclass
-class PolicyRef:
-    # Policy folder (written by `lerobot-dfx pretrain` or `finetune`) or a Hub id (offline: from the HF cache).
-    path: str = "outputs/bases/two_route"
-    # Hub revision (branch, tag or commit) when path is a Hub id.
-    revision: str | None = None
-
-    def __post_init__(self):
-        non_empty(self, "path")
 
 
 @dataclass

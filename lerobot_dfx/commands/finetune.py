@@ -19,8 +19,7 @@ import torch
 from lerobot_dfx.agents.config import AlgorithmConfig
 from lerobot_dfx.agents.dsrl import DSRLConfig
 from lerobot_dfx.agents.resfit import ResFiTConfig
-from lerobot_dfx.commands.evaluate import PolicyRef
-from lerobot_dfx.commands.pretrain import BUILTIN_DATASET_ROOT, DatasetConfig
+from lerobot_dfx.config_types import BUILTIN_BASE, BUILTIN_DATASET_ROOT, DatasetConfig, PolicyRef
 from lerobot_dfx.errors import CheckpointError, ConfigError
 from lerobot_dfx.exploration.config import DFExpEnseConfig, ExplorationConfig, make_exploration
 from lerobot_dfx.exploration.explorers import ExplorerConfig
@@ -29,9 +28,6 @@ from lerobot_dfx.validation import FieldError, at_least, not_a_file
 from lerobot_dfx.viz.rerun_stream import RerunConfig
 
 log = logging.getLogger(__name__)
-
-BUILTIN_BASE = "outputs/bases/two_route"
-
 
 @dataclass
 class FinetuneConfig:

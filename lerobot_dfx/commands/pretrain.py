@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from lerobot_dfx.config_types import BUILTIN_BASE, BUILTIN_DATASET_ROOT, DatasetConfig
 from lerobot_dfx.datasets.lerobot_dataset import ACTION, ChunkWindows, load_dataset
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.utils import seed_everything
@@ -32,22 +33,6 @@ from lerobot_dfx.validation import (
 )
 
 log = logging.getLogger(__name__)
-
-BUILTIN_DATASET_ROOT = "outputs/demos/two_route"
-
-
-@dataclass
-class DatasetConfig:
-    # Dataset repo id (a Hub id such as 'lerobot/pusht', or the local name stored in the dataset's metadata).
-    repo_id: str = "local/two_route"
-    # Local dataset folder. Leave empty (root=null) to load repo_id from the Hub or its offline cache.
-    root: str | None = BUILTIN_DATASET_ROOT
-
-    def __post_init__(self):
-        non_empty(self, "repo_id")
-        require(self, "root", not (self.root and Path(self.root).expanduser().is_file()),
-                "a LeRobotDataset folder (or null: load repo_id from the Hub), not a file")
-
 
 @dataclass
 class ModelConfig:
@@ -109,7 +94,7 @@ class PretrainConfig:
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     # Where the policy folder is written.
-    output_dir: str = "outputs/bases/two_route"
+    output_dir: str = BUILTIN_BASE
     # Gradient steps.
     steps: int = 3000
     # Batch size (training windows per step).
