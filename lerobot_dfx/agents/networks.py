@@ -2,7 +2,8 @@
 
 The ensemble stores each layer's weights as one [K, in, out] tensor and applies them with a batched matmul, so K
 heads cost one kernel per layer instead of K (no Python loop over heads). Layers are Linear -> LayerNorm -> act,
-as in DSRL's critics.
+as in DSRL's critics. Bias and matmul are one baddbmm, the per-head LayerNorm affine one addcmul (on 2 CPU cores
+these elementwise passes cost as much as the matmuls at width 128; scripts/bench_learner.py).
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: Tensor) -> Tensor:
-        if x.ndim == 2:
-            return torch.einsum("bi,kio->kbo", x, self.weight) + self.bias
+        if x.ndim == 2:  # a shared input: a broadcast view per head (no copy), one fused bias + bmm kernel
+            x = x.expand(self.weight.shape[0], -1, -1)
         return torch.baddbmm(self.bias, x, self.weight)
 
 
@@ -52,7 +53,7 @@ class EnsembleLayerNorm(nn.Module):
         self.dim = dim
 
     def forward(self, x: Tensor) -> Tensor:
-        return torch.nn.functional.layer_norm(x, (self.dim,)) * self.weight + self.bias
+        return torch.addcmul(self.bias, torch.nn.functional.layer_norm(x, (self.dim,)), self.weight)  # one pass
 
 
 class EnsembleMLP(nn.Module):
