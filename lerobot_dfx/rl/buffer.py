@@ -5,6 +5,10 @@ conditioning), the noise w the chunk came from, the executed action chunk a (nor
 the executed steps, the next observation s', terminal (a real end: no bootstrap) and truncated (a time limit:
 bootstrap through it), how many of the chunk's steps ran before the episode ended, and how many decisions the row
 spans (1, or up to n for n-step rows; the TD target discounts its bootstrap by gamma^nsteps).
+
+With `distill_pairs=True` a row also holds one DSRL-NA distillation pair (`distill_noise` w ~ N(0, I),
+`distill_chunk` = pi_dp(s, w); `lerobot_dfx.agents.distillation`), made once when the row is stored, so the noise
+critic's distillation needs no base call. `fields` lists every field of this buffer (FIELDS plus the pairs).
 """
 
 from __future__ import annotations
@@ -13,10 +17,11 @@ import torch
 from torch import Tensor
 
 FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed", "nsteps")
+DISTILL_FIELDS = ("distill_noise", "distill_chunk")
 
 
 class ReplayBuffer:
-    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int):
+    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: bool = False):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
         self.capacity = capacity
@@ -31,6 +36,10 @@ class ReplayBuffer:
             "executed": torch.zeros(capacity, dtype=torch.long),
             "nsteps": torch.ones(capacity, dtype=torch.long),
         }
+        if distill_pairs:
+            self.data["distill_noise"] = torch.zeros(capacity, noise_dim)
+            self.data["distill_chunk"] = torch.zeros(capacity, chunk_dim)
+        self.fields = FIELDS + (DISTILL_FIELDS if distill_pairs else ())
         self.size = 0
         self.ptr = 0
 
@@ -38,13 +47,13 @@ class ReplayBuffer:
         return self.size
 
     def add(self, **rows: Tensor) -> None:
-        """Add a batch of transitions: every field of FIELDS as a tensor with the same leading size."""
-        missing = set(FIELDS) - set(rows)
+        """Add a batch of transitions: every field of `fields` as a tensor with the same leading size."""
+        missing = set(self.fields) - set(rows)
         if missing:
             raise ValueError(f"transition is missing fields {sorted(missing)}")
         n = rows["reward"].shape[0]
         idx = (self.ptr + torch.arange(n)) % self.capacity
-        for key in FIELDS:
+        for key in self.fields:
             self.data[key][idx] = rows[key].reshape(n, *self.data[key].shape[1:]).to(self.data[key].dtype)
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.capacity, self.size + n)
