@@ -1,25 +1,31 @@
-"""DSRL-NA agent: the squashed, scaled actor's density, TD targets, distillation, frozen base, Polyak."""
+"""DSRL-NA agent: the squashed, scaled actor's density, TD targets, distillation, frozen base, Polyak, the
+training call's schedule, the fast paths against the reference formulas, config validation."""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 
+import pytest
 import torch
-from torch.distributions import AffineTransform, Normal, TanhTransform, TransformedDistribution
+from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent, NoiseActor
+from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.policies.finetuned import agent_dims
+from lerobot_dfx.rl.buffer import ReplayBuffer
 
 
-def test_actor_log_prob_is_the_change_of_variables_of_b_tanh_u():
+def test_actor_log_prob_is_the_density_of_w_over_b_tanh_u():
+    """log pi is the density of w / b = tanh(u): no D ln b (the reference's b = 1 meaning of the target entropy)."""
     torch.manual_seed(0)
     actor = NoiseActor(obs_dim=3, noise_dim=4, hidden=8, layers=2, b=1.5)
     s = torch.randn(6, 3)
     g = torch.Generator().manual_seed(1)
     w, logp = actor(s, generator=g)
     mu, log_std = actor._dist(s)
-    dist = TransformedDistribution(Normal(mu, log_std.exp()), [TanhTransform(), AffineTransform(0.0, 1.5)])
-    torch.testing.assert_close(logp, dist.log_prob(w.clamp(-1.5 + 1e-6, 1.5 - 1e-6)).sum(-1), rtol=1e-3, atol=1e-3)
+    dist = TransformedDistribution(Normal(mu, log_std.exp()), [TanhTransform()])
+    torch.testing.assert_close(logp, dist.log_prob((w / 1.5).clamp(-1 + 1e-6, 1 - 1e-6)).sum(-1), rtol=1e-3, atol=1e-3)
     assert w.abs().max() <= 1.5  # honours the action magnitude b
     assert actor(s, num_samples=5)[0].shape == (6, 5, 4)
 
@@ -57,3 +63,159 @@ def test_updates_train_the_critics_and_leave_the_base_bit_identical(tiny_base):
     assert all(p.grad is None for p in tiny_base.policy.parameters())
     for key in ("q_noise_loss", "actor_loss", "temperature", "entropy", "q_mean", "q_std_heads"):
         assert key in last and last[key] == last[key]  # present and not NaN
+
+
+# ---- the training call, the fast paths and the reference formulas --------------------------------------------
+def tiny_agent(base, **overrides) -> DSRLNAAgent:
+    torch.manual_seed(0)
+    dims = agent_dims(base)
+    cfg = DSRLConfig(hidden=32, layers=2, ensemble_size=4, batch_size=16, **overrides)
+    return DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg)
+
+
+def synthetic_batch(base, n=16, seed=0, terminal=None, pairs_from=None) -> dict:
+    dims, g = agent_dims(base), torch.Generator().manual_seed(seed)
+    batch = {"obs": torch.randn(n, dims["obs_dim"], generator=g),
+             "chunk": torch.rand(n, dims["chunk_dim"], generator=g) * 2 - 1,
+             "reward": (torch.rand(n, generator=g) > 0.7).float(), "next_obs": torch.randn(n, dims["obs_dim"], generator=g),
+             "terminal": torch.rand(n, generator=g) < 0.3 if terminal is None else torch.full((n,), terminal)}
+    if pairs_from is not None:
+        batch.update(pairs_from.distillation_pairs(batch["obs"], base, torch.Generator().manual_seed(seed + 1)))
+    return batch
+
+
+class NoBase:
+    """A base that must not be called (the paths that need none)."""
+
+    def __init__(self, base):
+        self.noise_shape = base.noise_shape
+
+    def sample_conditioned(self, *_):
+        raise AssertionError("the base was called")
+
+
+def test_distillation_pairs_are_noise_and_the_bases_chunk_of_it(tiny_base):
+    agent = tiny_agent(tiny_base)
+    s = torch.randn(5, agent_dims(tiny_base)["obs_dim"])
+    pairs = agent.distillation_pairs(s, tiny_base, torch.Generator().manual_seed(3))
+    w = torch.randn((5, *tiny_base.noise_shape), generator=torch.Generator().manual_seed(3))  # w ~ N(0, I), unclipped
+    torch.testing.assert_close(pairs["distill_noise"], w.flatten(1))
+    torch.testing.assert_close(pairs["distill_chunk"], tiny_base.sample_conditioned(s, w).flatten(1))
+
+
+def test_critic_step_is_the_td_formula_with_the_base_only_on_bootstrapping_rows(tiny_base):
+    agent = tiny_agent(tiny_base, gamma=0.9)
+    batch = synthetic_batch(tiny_base)
+    assert 0 < batch["terminal"].sum() < len(batch["terminal"])
+    # The formula by hand: w' ~ pi(s'), a' = pi_dp(s', w'), y = r + gamma (1 - d) [min_k Q^A_targ(s', a') - alpha log pi].
+    with torch.no_grad():
+        w_next, logp_next = agent.actor(batch["next_obs"], generator=torch.Generator().manual_seed(7))
+        a_next = tiny_base.sample_conditioned(batch["next_obs"], w_next.reshape(-1, *tiny_base.noise_shape)).flatten(1)
+        q_next = agent.q_action_target(torch.cat([batch["next_obs"], a_next], -1)).amin(-1)
+        y = batch["reward"] + 0.9 * (1 - batch["terminal"].float()) * (q_next - agent.log_alpha.exp() * logp_next)
+        q = agent.q_action(torch.cat([batch["obs"], batch["chunk"]], -1))
+        expected = (q - y[:, None]).pow(2).mean(0).sum()
+    _, loss = agent.critic_step(batch, tiny_base, torch.Generator().manual_seed(7))
+    torch.testing.assert_close(loss, expected)
+    chunks = agent.bootstrap_chunks(batch["next_obs"], w_next, 1 - batch["terminal"].float(), tiny_base)
+    live = ~batch["terminal"]
+    torch.testing.assert_close(chunks[live], a_next[live])
+    assert torch.all(chunks[~live] == 0)
+
+
+def test_distillation_is_the_formula_and_uses_stored_pairs_without_the_base(tiny_base):
+    agent = tiny_agent(tiny_base)
+    batch = synthetic_batch(tiny_base, pairs_from=agent)
+    with torch.no_grad():  # Q^W_k(s, w) regresses on the online Q^A_k(s, pi_dp(s, w)), head by head
+        target = agent.q_action(torch.cat([batch["obs"], batch["distill_chunk"]], -1))
+        expected = (agent.q_noise(torch.cat([batch["obs"], batch["distill_noise"]], -1)) - target).pow(2).mean(0).sum()
+    before = copy.deepcopy(agent.q_noise.state_dict())
+    loss = agent.distill([batch], NoBase(tiny_base))  # stored pairs: no base call
+    assert loss == pytest.approx(expected.item(), rel=1e-5)
+    assert any(not torch.equal(v, before[k]) for k, v in agent.q_noise.state_dict().items())
+    fresh = tiny_agent(tiny_base, distill_source="base")  # the paper's fresh draws: through the base
+    with pytest.raises(AssertionError, match="the base was called"):
+        fresh.distill([batch], NoBase(tiny_base))
+
+
+def test_train_round_runs_the_references_schedule(tiny_base):
+    agent = tiny_agent(tiny_base, gradient_steps=3, noise_critic_steps=2)
+    calls = []
+
+    def sample():
+        calls.append(1)
+        return synthetic_batch(tiny_base, seed=len(calls), pairs_from=agent)
+
+    stats = agent.train_round(sample, tiny_base, torch.Generator().manual_seed(0))
+    assert len(calls) == 3 + 2  # a fresh batch per gradient step and per distillation step
+    for key in ("q_action_loss", "q_noise_loss", "actor_loss", "temperature", "entropy", "q_mean", "q_std_heads"):
+        assert stats[key] == stats[key]
+
+
+def test_round_path_gives_the_same_q_action_update_as_the_per_step_path(tiny_base):
+    batch = synthetic_batch(tiny_base)
+    agents = {path: tiny_agent(tiny_base, update_path=path) for path in ("per_step", "round")}
+    for agent in agents.values():
+        agent.update(batch, tiny_base, torch.Generator().manual_seed(5))
+    for name in ("q_action", "q_action_target"):
+        ref, fast = (getattr(a, name).state_dict() for a in agents.values())
+        for k in ref:
+            torch.testing.assert_close(fast[k], ref[k], rtol=1e-5, atol=1e-6)
+
+
+def test_noise_critic_bootstrap_is_its_formula_and_calls_no_base(tiny_base):
+    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", gamma=0.9)
+    batch = synthetic_batch(tiny_base, pairs_from=agent)
+    with torch.no_grad():
+        w_next, logp_next = agent.actor(batch["next_obs"], generator=torch.Generator().manual_seed(2))
+        q_next = agent.q_noise(torch.cat([batch["next_obs"], w_next], -1)).amin(-1)
+        y = batch["reward"] + 0.9 * (1 - batch["terminal"].float()) * (q_next - agent.log_alpha.exp() * logp_next)
+        expected = (agent.action_values(batch["obs"], batch["chunk"]) - y[:, None]).pow(2).mean(0).sum()
+    _, loss = agent.critic_step(batch, NoBase(tiny_base), torch.Generator().manual_seed(2))
+    torch.testing.assert_close(loss, expected)
+    agent.train_round(lambda: batch, NoBase(tiny_base), torch.Generator().manual_seed(2))  # no base anywhere
+
+
+@pytest.mark.parametrize("path", ["round", "per_step"])
+def test_zero_noise_critic_steps_work(tiny_base, path):
+    agent = tiny_agent(tiny_base, noise_critic_steps=0, update_path=path)
+    stats = agent.update(synthetic_batch(tiny_base), tiny_base, torch.Generator().manual_seed(0))
+    assert stats["q_noise_loss"] != stats["q_noise_loss"]  # NaN: no distillation step ran
+    assert stats["q_action_loss"] == stats["q_action_loss"]
+
+
+def test_the_temperature_adapts_from_the_references_start(tiny_base):
+    agent = tiny_agent(tiny_base, init_temperature=1.0, noise_critic_steps=1)
+    batch = synthetic_batch(tiny_base, pairs_from=agent)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(300):
+        stats = agent.train_round(lambda: batch, tiny_base, g)
+    # entropy above the target 0 at the start: the temperature falls (Adam: ~lr per step in log space)
+    assert stats["temperature"] < 0.85
+
+
+def test_replay_rows_keep_their_distillation_pairs(tiny_base):
+    agent = tiny_agent(tiny_base)
+    dims = agent_dims(tiny_base)
+    buffer = ReplayBuffer(8, dims["obs_dim"], 16, dims["chunk_dim"], distill_pairs=True)
+    batch = synthetic_batch(tiny_base, n=4, pairs_from=agent)
+    rows = {**batch, "noise": torch.zeros(4, 16), "truncated": torch.zeros(4, dtype=torch.bool),
+            "executed": torch.full((4,), 4), "nsteps": torch.ones(4, dtype=torch.long)}
+    with pytest.raises(ValueError, match="distill_chunk"):
+        buffer.add(**{k: v for k, v in rows.items() if k != "distill_chunk"})
+    buffer.add(**rows)
+    torch.testing.assert_close(buffer.data["distill_chunk"][:4], batch["distill_chunk"])
+    assert set(buffer.sample(3)) >= {"distill_noise", "distill_chunk"} and "distill_noise" in buffer.state_dict()
+
+
+@pytest.mark.parametrize("field, value", [
+    ("lr", 0.0), ("batch_size", 0), ("gamma", 0.0), ("gamma", 1.5), ("tau", 0.0), ("tau", 1.01),
+    ("action_magnitude", -1.0), ("hidden", 0), ("layers", 0), ("ensemble_size", 0), ("gradient_steps", -1),
+    ("noise_critic_steps", -1), ("target_heads", 11), ("target_heads", -1), ("init_temperature", 0.0),
+    ("target_entropy", float("nan")), ("activation", "gelu"), ("update_path", "fast"), ("distill_source", "x"),
+    ("td_bootstrap", "q"), ("batch_size", 2.5),
+])
+def test_config_rejects_bad_values(field, value):
+    with pytest.raises(ConfigError, match=field):
+        DSRLConfig(**{field: value})
+    assert dataclasses.replace(DSRLConfig(), gamma=1.0, tau=1.0, target_heads=10, noise_critic_steps=0)

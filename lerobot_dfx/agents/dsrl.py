@@ -11,22 +11,45 @@ critic ensemble, alpha_ent the SAC temperature (not DF-ExpEnse's alpha).
     alpha_ent: min E[-log alpha_ent (log pi(w|s) + target_entropy)]
 
 The actor is a tanh-squashed Gaussian scaled by the action magnitude b: w = b * tanh(u), u ~ N(mu(s), sigma(s)).
+**b and the entropy**: log pi is the density of w / b = tanh(u), i.e. without the D ln b of the scaling. The public
+reference applies no b on this path (b = 1), so its target entropy 0 and its soft TD term are those of tanh(u);
+leaving D ln b out keeps both meaning exactly that for any b (with it, b = 1.5 and D = 16 would shift the target
+by 16 ln 1.5 = 6.5 nats and add alpha_ent * 6.5 to every TD target). The logged entropy is that of w / b.
+
+**Schedule** (`update_path`): "round" (default) is the reference's training call, `train_round`: `gradient_steps`
+x (Q^A TD step, actor and temperature step, Polyak), each on a fresh replay batch, then `noise_critic_steps`
+distillation steps of Q^W once, each on a fresh replay batch. "per_step" is the earlier update (distillation inside
+every gradient step, all on that step's batch, pairs through the base), kept as the benchmarks' baseline.
+
+**Where the base is called**: distillation pairs (w ~ N(0, I), pi_dp(s, w)) come from the replay rows when they
+were stored with them (`distill_source="stored"`, `lerobot_dfx.agents.distillation`; rows without pairs fall back
+to fresh draws) or fresh through the base at every step (`"base"`, the paper's exact sampling). The TD target calls
+the base only on rows that bootstrap (not terminal). `td_bootstrap="noise_critic"` replaces
+min_k Q^A_targ(s', pi_dp(s', w')) by min_k Q^W_k(s', w') (no base call in a gradient step): an approximation
+beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target), off by default; its
+learning curves have not been compared with the exact target's.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from lerobot_dfx.agents.networks import EnsembleMLP, mlp
+from lerobot_dfx.agents.distillation import distillation_pairs, has_pairs
+from lerobot_dfx.agents.networks import ACTIVATIONS, EnsembleMLP, mlp
 from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
+from lerobot_dfx.validation import at_least, finite, in_range, one_of, positive
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+UPDATE_PATHS = ("round", "per_step")
+DISTILL_SOURCES = ("stored", "base")
+TD_BOOTSTRAPS = ("action_critic", "noise_critic")
 
 
 @dataclass
@@ -34,11 +57,15 @@ class DSRLConfig:
     """DSRL-NA hyperparameters. The defaults are CPU-sized (2 cores) for the built-in task; the paper's GPU-sized
     values (width 2048, 20-30 gradient steps, 10 distillation steps, tau 0.005, ...) are in configs/dsrl/*.yaml.
 
-    Two defaults deviate from the paper on purpose, both measured on the built-in task: with 1 gradient step per
+    Two defaults deviate from the paper on purpose, both measured on the built-in task. With 1 gradient step per
     decision round instead of 20, the target critic must move faster (tau 0.05, not 0.005) for values to
-    propagate back over the ~12 decisions to the sparse reward; and the temperature starts at 0.001, because with
-    target entropy 0 and a 16-dimensional noise a temperature near 1 makes the entropy bonus outweigh the sparse
-    reward (longer, failing episodes collect more of it) and the critic learns to prefer failure.
+    propagate back over the ~12 decisions to the sparse reward. The temperature starts at 0.001, not the
+    reference's 1.0: Adam moves log alpha_ent by about lr per update, and the CPU budget is ~1,500 updates (24k
+    env steps), so from 1.0 it cannot fall far (measured: 1.0 -> 0.64 over 450 updates, 8k env steps) while the
+    entropy bonus (~10 nats per decision against a sparse reward of 1) makes up nearly all of Q (mean Q 43) and
+    eval success falls back (0.90 at 4k env steps, 0.66 at 8k). From 0.001 it adapts both ways within its
+    lr-bounded range (0.001 -> 0.0011 -> 0.00055 over a 24k run). The paper configs (configs/dsrl/*.yaml, 20-30
+    gradient steps per round) start at 1.0.
     """
 
     # Hidden width of the actor and both critics (paper: 2048; HalfCheetah 1024).
@@ -59,17 +86,41 @@ class DSRLConfig:
     tau: float = 0.05
     # Action magnitude b: the actor's noise lies in [-b, b] (paper: 1.5; Walker 2.5; Tool Hang 1).
     action_magnitude: float = 1.5
-    # SAC target entropy (paper: 0).
+    # SAC target entropy of w / b (paper: 0).
     target_entropy: float = 0.0
-    # Initial SAC temperature (learned from there).
+    # Initial SAC temperature, learned from there (reference: 1.0; see the class docstring for 0.001 on CPU).
     init_temperature: float = 0.001
-    # Q^W distillation steps per update, each on fresh w ~ N(0, I) (paper: 10).
+    # Q^W distillation steps per training call, each on a fresh replay batch (paper: 10 per call of 20-30 steps).
     noise_critic_steps: int = 2
     # Gradient steps per decision round of the fleet (paper: 20; Lift 30).
     gradient_steps: int = 1
     # Heads in the TD target's min: 0 = all K (DSRL-NA), n = n heads drawn at random per update (REDQ-style, less
     # pessimistic with a large K).
     target_heads: int = 0
+    # 'round': the reference's schedule (train_round: distillation once per call); 'per_step': distillation in
+    # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
+    update_path: str = "round"
+    # Distillation pairs: 'stored' (made once per replay row when stored; fresh through the base for rows without)
+    # or 'base' (fresh w ~ N(0, I) through the base at every distillation step, the paper's exact sampling).
+    distill_source: str = "stored"
+    # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
+    # no base call per gradient step; an approximation, untested on learning curves).
+    td_bootstrap: str = "action_critic"
+
+    def __post_init__(self):
+        positive(self, "lr", "action_magnitude", "init_temperature")
+        for name in ("hidden", "layers", "ensemble_size", "batch_size"):
+            at_least(self, name, 1)
+        for name in ("gradient_steps", "noise_critic_steps", "target_heads"):
+            at_least(self, name, 0)
+        in_range(self, "target_heads", 0, self.ensemble_size)
+        in_range(self, "gamma", 0, 1, low_open=True)
+        in_range(self, "tau", 0, 1, low_open=True)
+        finite(self, "target_entropy")
+        one_of(self, "activation", tuple(ACTIVATIONS))
+        one_of(self, "update_path", UPDATE_PATHS)
+        one_of(self, "distill_source", DISTILL_SOURCES)
+        one_of(self, "td_bootstrap", TD_BOOTSTRAPS)
 
 
 class NoiseActor(nn.Module):
@@ -88,15 +139,16 @@ class NoiseActor(nn.Module):
         return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def forward(self, s: Tensor, num_samples: int | None = None, generator: torch.Generator | None = None):
-        """Reparameterized w [B, D] (or [B, num_samples, D]) and log pi(w|s) of the squashed, scaled sample."""
+        """Reparameterized w [B, D] (or [B, num_samples, D]) and log pi(w|s), the density of w / b."""
         mu, log_std = self._dist(s)
         if num_samples is not None:
             mu, log_std = mu.unsqueeze(1).expand(-1, num_samples, -1), log_std.unsqueeze(1).expand(-1, num_samples, -1)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         u = mu + log_std.exp() * eps
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        # log |dw/du| = log b + log(1 - tanh(u)^2), the latter written stably as 2 (log 2 - u - softplus(-2u)).
-        log_prob = log_prob - (math.log(self.b) + 2 * (math.log(2.0) - u - F.softplus(-2 * u))).sum(-1)
+        # log pi of w / b = tanh(u) (no D ln b, see the module docstring): log |d tanh/du| = log(1 - tanh(u)^2),
+        # written stably as 2 (log 2 - u - softplus(-2u)).
+        log_prob = log_prob - (2 * (math.log(2.0) - u - F.softplus(-2 * u))).sum(-1)
         return self.b * torch.tanh(u), log_prob
 
     def deterministic(self, s: Tensor) -> Tensor:
@@ -107,17 +159,18 @@ class DSRLNAAgent(nn.Module):
     def __init__(self, obs_dim: int, noise_shape: tuple[int, int], chunk_dim: int, cfg: DSRLConfig):
         super().__init__()
         self.cfg = cfg
-        self.noise_shape = tuple(noise_shape)
+        self.noise_shape, self.chunk_dim = tuple(noise_shape), chunk_dim
         noise_dim = noise_shape[0] * noise_shape[1]
         self.actor = NoiseActor(obs_dim, noise_dim, cfg.hidden, cfg.layers, cfg.action_magnitude, cfg.activation)
         self.q_action = EnsembleMLP(cfg.ensemble_size, obs_dim + chunk_dim, cfg.hidden, cfg.layers, cfg.activation)
         self.q_action_target = copy.deepcopy(self.q_action).requires_grad_(False)
         self.q_noise = EnsembleMLP(cfg.ensemble_size, obs_dim + noise_dim, cfg.hidden, cfg.layers, cfg.activation)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature)))
-        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.q_action_optim = torch.optim.Adam(self.q_action.parameters(), lr=cfg.lr)
-        self.q_noise_optim = torch.optim.Adam(self.q_noise.parameters(), lr=cfg.lr)
-        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        # fused: one kernel per step instead of ~10 per parameter tensor (same math; ~25% of a critic step on CPU)
+        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, fused=True)
+        self.q_action_optim = torch.optim.Adam(self.q_action.parameters(), lr=cfg.lr, fused=True)
+        self.q_noise_optim = torch.optim.Adam(self.q_noise.parameters(), lr=cfg.lr, fused=True)
+        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=cfg.lr, fused=True)
 
     # ---- acting ----------------------------------------------------------------------------------------------
     def action_values(self, s: Tensor, a: Tensor) -> Tensor:
@@ -146,42 +199,177 @@ class DSRLNAAgent(nn.Module):
         """Exploration off: the base steered by the actor's deterministic noise w = b tanh(mu(s)). [B, n_act, A]."""
         return base.sample_conditioned(s, self.deterministic_noise(s))
 
+
     # ---- learning --------------------------------------------------------------------------------------------
     @torch.no_grad()
-    def td_target(self, r: Tensor, s_next: Tensor, a_next: Tensor, logp_next: Tensor, not_terminal: Tensor) -> Tensor:
+    def distillation_pairs(self, s: Tensor, base, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """Pairs for replay rows being stored, from their observation features s [n, C]: {"distill_noise":
+        w ~ N(0, I) [n, H*A], "distill_chunk": pi_dp(s, w) [n, n_act*A]} (see lerobot_dfx.agents.distillation)."""
+        return distillation_pairs(base, s, generator)
+
+    def _min_heads(self, q: Tensor, generator: torch.Generator | None) -> Tensor:
+        """min over the target heads: all K, or target_heads of them drawn at random."""
+        if 0 < self.cfg.target_heads < q.shape[-1]:
+            q = q[:, torch.randperm(q.shape[-1], generator=generator)[: self.cfg.target_heads]]
+        return q.amin(-1)
+
+    @torch.no_grad()
+    def td_target(self, r: Tensor, s_next: Tensor, a_next: Tensor, logp_next: Tensor, not_terminal: Tensor,
+                  generator: torch.Generator | None = None) -> Tensor:
         """y = r + gamma (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')]."""
-        q_next = self.q_action_target(torch.cat([s_next, a_next], -1))
-        if 0 < self.cfg.target_heads < q_next.shape[-1]:
-            q_next = q_next[:, torch.randperm(q_next.shape[-1])[: self.cfg.target_heads]]
-        q_next = q_next.amin(-1)
+        q_next = self._min_heads(self.q_action_target(torch.cat([s_next, a_next], -1)), generator)
         return r + self.cfg.gamma * not_terminal * (q_next - self.log_alpha.exp() * logp_next)
 
+    @torch.no_grad()
+    def td_target_noise_critic(self, r: Tensor, s_next: Tensor, w_next: Tensor, logp_next: Tensor,
+                               not_terminal: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """td_bootstrap='noise_critic' (approximation): y = r + gamma (1 - terminal) [min_k Q^W_k(s', w') - alpha_ent
+        log pi(w'|s')], no base call."""
+        q_next = self._min_heads(self.q_noise(torch.cat([s_next, w_next], -1)), generator)
+        return r + self.cfg.gamma * not_terminal * (q_next - self.log_alpha.exp() * logp_next)
+
+    @torch.no_grad()
+    def bootstrap_chunks(self, s_next: Tensor, w_next: Tensor, not_terminal: Tensor, base) -> Tensor:
+        """a' = pi_dp(s', w') [B, n_act*A], through the base only for the rows that bootstrap (terminal rows: 0,
+        the TD target multiplies their bootstrap by 0)."""
+        a_next = torch.zeros(s_next.shape[0], self.chunk_dim)
+        rows = not_terminal.nonzero().squeeze(-1)
+        if len(rows):
+            a_next[rows] = base.sample_conditioned(s_next[rows], w_next[rows].reshape(-1, *self.noise_shape)).flatten(1)
+        return a_next
+
+    def critic_step(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None):
+        """One TD step of Q^A on executed chunks (time-limit truncations bootstrap). Returns (q, loss)."""
+        s, a, r, s_next = batch["obs"], batch["chunk"], batch["reward"], batch["next_obs"]
+        not_terminal = 1.0 - batch["terminal"].float()
+        with torch.no_grad():
+            w_next, logp_next = self.actor(s_next, generator=generator)
+            if self.cfg.td_bootstrap == "noise_critic":
+                y = self.td_target_noise_critic(r, s_next, w_next, logp_next, not_terminal, generator)
+            else:
+                a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
+                y = self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
+        q = self.action_values(s, a)
+        loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
+        self.q_action_optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.q_action_optim.step()
+        return q.detach(), loss.detach()
+
+    def actor_step(self, s: Tensor, generator: torch.Generator | None = None):
+        """The actor maximizes min_k Q^W_k(s, w) with the entropy bonus; then the temperature step. Returns
+        (actor loss, log pi, alpha_ent used)."""
+        alpha_ent = self.log_alpha.exp().detach()
+        w, logp = self.actor(s, generator=generator)
+        self.q_noise.requires_grad_(False)  # the actor needs dQ^W/dw only, not Q^W's weight gradients
+        q_w = self.q_noise(torch.cat([s, w], -1)).amin(-1)
+        self.q_noise.requires_grad_(True)
+        actor_loss = (alpha_ent * logp - q_w).mean()
+        self.actor_optim.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optim.step()
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.cfg.target_entropy)).mean()
+        self.alpha_optim.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_optim.step()
+        return actor_loss.detach(), logp.detach(), alpha_ent
+
+    @torch.no_grad()
+    def polyak(self) -> None:
+        for p, p_targ in zip(self.q_action.parameters(), self.q_action_target.parameters(), strict=True):
+            p_targ.lerp_(p, self.cfg.tau)
+
+    @torch.no_grad()
+    def _distillation_inputs(self, batches: list[dict[str, Tensor]], base, generator) -> tuple[Tensor, Tensor, Tensor]:
+        """(s, w, pi_dp(s, w)) of every batch, concatenated: stored pairs where the rows carry them (and
+        distill_source is 'stored'), else w ~ N(0, I) through the base, all such batches in one base call."""
+        stored = [self.cfg.distill_source == "stored" and has_pairs(b) for b in batches]
+        fresh = [b["obs"] for b, st in zip(batches, stored, strict=True) if not st]
+        made = iter(())
+        if fresh:
+            made_pairs = distillation_pairs(base, torch.cat(fresh), generator)
+            sizes = [len(f) for f in fresh]
+            made = iter(zip(made_pairs["distill_noise"].split(sizes), made_pairs["distill_chunk"].split(sizes), strict=True))
+        ws, chunks = [], []
+        for b, st in zip(batches, stored, strict=True):
+            w, a = (b["distill_noise"], b["distill_chunk"]) if st else next(made)
+            ws.append(w.flatten(1))
+            chunks.append(a.flatten(1))
+        return torch.cat([b["obs"] for b in batches]), torch.cat(ws), torch.cat(chunks)
+
+    def distill(self, batches: list[dict[str, Tensor]], base, generator: torch.Generator | None = None) -> float:
+        """One Q^W step per batch: head k regresses on Q^A_k(s, pi_dp(s, w)), w ~ N(0, I). Q^A does not change
+        while Q^W learns, so all steps' targets come from one Q^A pass. Returns the last step's loss."""
+        if not batches:
+            return float("nan")
+        s, w, a = self._distillation_inputs(batches, base, generator)
+        with torch.no_grad():
+            targets = self.action_values(s, a)
+        loss = torch.tensor(float("nan"))
+        for rows in torch.arange(len(s)).split([len(b["obs"]) for b in batches]):
+            loss = (self.q_noise(torch.cat([s[rows], w[rows]], -1)) - targets[rows]).pow(2).mean(0).sum()
+            self.q_noise_optim.zero_grad(set_to_none=True)
+            loss.backward()
+            self.q_noise_optim.step()
+        return loss.item()
+
+    def gradient_step(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict:
+        """Q^A TD step, actor and temperature step, Polyak: one gradient step of a training call (no distillation)."""
+        q, q_action_loss = self.critic_step(batch, base, generator)
+        actor_loss, logp, alpha_ent = self.actor_step(batch["obs"], generator)
+        self.polyak()
+        return {"q_action_loss": q_action_loss.item(), "actor_loss": actor_loss.item(),
+                "temperature": alpha_ent.item(), "entropy": -logp.mean().item(), "q_mean": q.mean().item(),
+                "q_std_heads": q.std(-1).mean().item()}
+
+    def train_round(self, sample_fn: Callable[[], dict[str, Tensor]], base, generator: torch.Generator | None = None,
+                    gradient_steps: int | None = None) -> dict[str, float]:
+        """The reference's training call: `gradient_steps` (default cfg.gradient_steps) gradient steps, each on a
+        fresh batch sample_fn(), then cfg.noise_critic_steps distillation steps once, each on a fresh batch.
+        Under update_path='per_step', `gradient_steps` x update(sample_fn()) instead. Returns the last step's stats."""
+        steps = self.cfg.gradient_steps if gradient_steps is None else gradient_steps
+        if self.cfg.update_path == "per_step":
+            stats = {}
+            for _ in range(steps):
+                stats = self._update_per_step(sample_fn(), base, generator)
+            return stats
+        stats = {}
+        for _ in range(steps):
+            stats = self.gradient_step(sample_fn(), base, generator)
+        batches = [sample_fn() for _ in range(self.cfg.noise_critic_steps)]
+        return {**stats, "q_noise_loss": self.distill(batches, base, generator)}
+
     def update(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict[str, float]:
+        """One gradient step on `batch`, then (update_path='round') the distillation steps on that same batch: a
+        training call of one step for callers that hold one batch. train_round follows the reference closer
+        (fresh batches for the distillation)."""
+        if self.cfg.update_path == "per_step":
+            return self._update_per_step(batch, base, generator)
+        return self.train_round(lambda: batch, base, generator, gradient_steps=1)
+
+    def _update_per_step(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict:
+        """The earlier update (update_path='per_step'): Q^A TD step, noise_critic_steps Q^W steps on this batch with
+        fresh w0 through the base, actor, temperature, Polyak; a' and all w0 chunks in one batched base call."""
         cfg = self.cfg
         s, a, r, s_next = batch["obs"], batch["chunk"], batch["reward"], batch["next_obs"]
         not_terminal = 1.0 - batch["terminal"].float()  # time-limit truncations bootstrap
         alpha_ent = self.log_alpha.exp().detach()
-
-        # The base's chunks do not depend on the critics, so a' for the TD target and the distillation chunks
-        # pi_dp(s, w0) of all noise-critic steps come from one batched base call (same math, fewer kernel calls).
-        steps = cfg.noise_critic_steps
+        steps, n = cfg.noise_critic_steps, s.shape[0]
         with torch.no_grad():
             w_next, logp_next = self.actor(s_next, generator=generator)
-            w0 = torch.randn((steps, s.shape[0], *self.noise_shape), generator=generator)
+            w0 = torch.randn((steps, n, *self.noise_shape), generator=generator)
             conds = torch.cat([s_next, s.repeat(steps, 1)])
             noises = torch.cat([w_next.reshape(-1, *self.noise_shape), w0.reshape(-1, *self.noise_shape)])
             chunks = base.sample_conditioned(conds, noises).flatten(1)
-            a_next, a0 = chunks[: s.shape[0]], chunks[s.shape[0] :].reshape(steps, s.shape[0], -1)
+            a_next, a0 = chunks[:n], chunks[n:].reshape(steps, n, chunks.shape[-1])
 
-        # Q^A by TD on executed chunks, min over the target ensemble at s'.
-        y = self.td_target(r, s_next, a_next, logp_next, not_terminal)
+        y = self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
         q = self.action_values(s, a)
         q_action_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
         self.q_action_optim.zero_grad(set_to_none=True)
         q_action_loss.backward()
         self.q_action_optim.step()
 
-        # Q^W distilled head by head from (the updated) Q^A on w ~ N(0, I).
         for j in range(steps):
             with torch.no_grad():
                 target = self.action_values(s, a0[j])
@@ -190,27 +378,16 @@ class DSRLNAAgent(nn.Module):
             q_noise_loss.backward()
             self.q_noise_optim.step()
 
-        # Actor maximizes min_k Q^W_k(s, w) with the entropy bonus.
         w, logp = self.actor(s, generator=generator)
         actor_loss = (alpha_ent * logp - self.q_noise(torch.cat([s, w], -1)).amin(-1)).mean()
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optim.step()
-
         alpha_loss = -(self.log_alpha * (logp.detach() + cfg.target_entropy)).mean()
         self.alpha_optim.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_optim.step()
-
-        with torch.no_grad():
-            for p, p_targ in zip(self.q_action.parameters(), self.q_action_target.parameters(), strict=True):
-                p_targ.lerp_(p, cfg.tau)
-        return {
-            "q_action_loss": q_action_loss.item(),
-            "q_noise_loss": q_noise_loss.item() if steps else float("nan"),
-            "actor_loss": actor_loss.item(),
-            "temperature": alpha_ent.item(),
-            "entropy": -logp.mean().item(),
-            "q_mean": q.mean().item(),
-            "q_std_heads": q.std(-1).mean().item(),
-        }
+        self.polyak()
+        return {"q_action_loss": q_action_loss.item(), "q_noise_loss": q_noise_loss.item() if steps else float("nan"),
+                "actor_loss": actor_loss.item(), "temperature": alpha_ent.item(), "entropy": -logp.mean().item(),
+                "q_mean": q.mean().item(), "q_std_heads": q.std(-1).mean().item()}
