@@ -1,6 +1,6 @@
 # lerobot-dfx finetune --config_path=configs/dsrl/lift.yaml --base.path=<your pretrained base>
 # The paper's DSRL-NA + DF-ExpEnse hyperparameters for lift (Tables in its appendix). GPU-sized: on a 2-core CPU
-# use the built-in config (configs/builtin/finetune.yaml) instead. The task adapter lands with the task-suite issue.
+# use the built-in config (configs/builtin/finetune.yaml) instead.
 base:
   path: outputs/bases/robomimic_lift
 task: robomimic_lift
@@ -21,5 +21,9 @@ agent:
   tau: 0.005
   action_magnitude: 1.5
   target_entropy: 0.0
+  init_temperature: 1.0  # the reference's start (the CPU default 0.001 is for the built-in budget)
   noise_critic_steps: 10
+  target_heads: 0  # min over all K target heads, as the reference
+  update_path: round  # the reference's schedule: the distillation steps once per training call
+  distill_source: base  # fresh w ~ N(0, I) through the base at every distillation step, as the reference
   gradient_steps: 30

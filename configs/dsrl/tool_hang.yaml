@@ -1,7 +1,7 @@
 # lerobot-dfx finetune --config_path=configs/dsrl/tool_hang.yaml --base.path=<your pretrained base>
 # The paper's Tool Hang setting: a flow base (chunk 8, 10 Euler steps; pretrain with --model.type=flow
 # --model.horizon=16 --model.n_action_steps=8 --model.num_inference_steps=10), b = 1.
-# GPU-sized: on a 2-core CPU use configs/builtin/finetune.yaml. The task adapter lands with the task-suite issue.
+# GPU-sized: on a 2-core CPU use configs/builtin/finetune.yaml.
 base:
   path: outputs/bases/robomimic_tool_hang
 task: robomimic_tool_hang
@@ -22,5 +22,9 @@ agent:
   tau: 0.005
   action_magnitude: 1.0
   target_entropy: 0.0
+  init_temperature: 1.0  # the reference's start (the CPU default 0.001 is for the built-in budget)
   noise_critic_steps: 10
+  target_heads: 0  # min over all K target heads, as the reference
+  update_path: round  # the reference's schedule: the distillation steps once per training call
+  distill_source: base  # fresh w ~ N(0, I) through the base at every distillation step, as the reference
   gradient_steps: 20
