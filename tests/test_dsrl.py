@@ -124,7 +124,7 @@ def test_critic_step_is_the_td_formula_with_the_base_only_on_bootstrapping_rows(
 
 
 def test_distillation_is_the_formula_and_uses_stored_pairs_without_the_base(tiny_base):
-    agent = tiny_agent(tiny_base)
+    agent = tiny_agent(tiny_base, distill_source="stored")
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     with torch.no_grad():  # Q^W_k(s, w) regresses on the online Q^A_k(s, pi_dp(s, w)), head by head
         target = agent.q_action(torch.cat([batch["obs"], batch["distill_chunk"]], -1))
@@ -164,7 +164,7 @@ def test_round_path_gives_the_same_q_action_update_as_the_per_step_path(tiny_bas
 
 
 def test_noise_critic_bootstrap_is_its_formula_and_calls_no_base(tiny_base):
-    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", gamma=0.9)
+    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", distill_source="stored", gamma=0.9)
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     with torch.no_grad():
         w_next, logp_next = agent.actor(batch["next_obs"], generator=torch.Generator().manual_seed(2))

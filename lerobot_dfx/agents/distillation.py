@@ -25,10 +25,11 @@ __all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs"]
 
 
 @torch.no_grad()
-def distillation_pairs(base, s: Tensor, generator: torch.Generator | None = None) -> dict[str, Tensor]:
-    """For observation features s [n, C]: {"distill_noise": w [n, H*A] ~ N(0, I) (unclipped),
+def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int],
+                       generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    """For observation features s [n, C]: {"distill_noise": w [n, H*A] ~ N(0, I) (unclipped, noise_shape (H, A)),
     "distill_chunk": pi_dp(s, w) [n, n_act*A]} in one batched base call."""
-    w = torch.randn((s.shape[0], *base.noise_shape), generator=generator, device=s.device)
+    w = torch.randn((s.shape[0], *noise_shape), generator=generator, device=s.device)
     a = base.sample_conditioned(s, w)
     return {"distill_noise": w.flatten(1), "distill_chunk": a.flatten(1)}
 

@@ -21,9 +21,10 @@ x (Q^A TD step, actor and temperature step, Polyak), each on a fresh replay batc
 distillation steps of Q^W once, each on a fresh replay batch. "per_step" is the earlier update (distillation inside
 every gradient step, all on that step's batch, pairs through the base), kept as the benchmarks' baseline.
 
-**Where the base is called**: distillation pairs (w ~ N(0, I), pi_dp(s, w)) come from the replay rows when they
-were stored with them (`distill_source="stored"`, `lerobot_dfx.agents.distillation`; rows without pairs fall back
-to fresh draws) or fresh through the base at every step (`"base"`, the paper's exact sampling). The TD target calls
+**Where the base is called**: distillation pairs (w ~ N(0, I), pi_dp(s, w)) are drawn fresh through the base at
+every distillation step (`distill_source="base"`, the paper's sampling, default), or come from the replay rows that
+were stored with one (`"stored"`, `lerobot_dfx.agents.distillation`; rows without fall back to fresh draws): no
+base call in the distillation, but one fixed w per row (see the field's comment for why it is not the default). The TD target calls
 the base only on rows that bootstrap (not terminal). `td_bootstrap="noise_critic"` replaces
 min_k Q^A_targ(s', pi_dp(s', w')) by min_k Q^W_k(s', w') (no base call in a gradient step): an approximation
 beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target), off by default; its
@@ -63,7 +64,7 @@ class DSRLConfig:
     reference's 1.0: Adam moves log alpha_ent by about lr per update, and the CPU budget is ~1,500 updates (24k
     env steps), so from 1.0 it cannot fall far (measured: 1.0 -> 0.64 over 450 updates, 8k env steps) while the
     entropy bonus (~10 nats per decision against a sparse reward of 1) makes up nearly all of Q (mean Q 43) and
-    eval success falls back (0.90 at 4k env steps, 0.66 at 8k). From 0.001 it adapts both ways within its
+    eval success falls back (0.90 at 4k env steps, 0.66 at 8k; one seed, 50 episodes). From 0.001 it moves both ways in its
     lr-bounded range (0.001 -> 0.0011 -> 0.00055 over a 24k run). The paper configs (configs/dsrl/*.yaml, 20-30
     gradient steps per round) start at 1.0.
     """
@@ -100,9 +101,11 @@ class DSRLConfig:
     # 'round': the reference's schedule (train_round: distillation once per call); 'per_step': distillation in
     # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
     update_path: str = "round"
-    # Distillation pairs: 'stored' (made once per replay row when stored; fresh through the base for rows without)
-    # or 'base' (fresh w ~ N(0, I) through the base at every distillation step, the paper's exact sampling).
-    distill_source: str = "stored"
+    # Distillation pairs: 'base' (fresh w ~ N(0, I) through the base at every distillation step, the paper's
+    # sampling) or 'stored' (one pair made per replay row when stored; rows without fall back to fresh ones). Not
+    # the default: one w per row let the actor collapse onto Q^W's errors in a built-in run (entropy -17.9 vs -6.0
+    # with fresh pairs, eval 0.07 vs 0.44 at 4k env steps; one seed each).
+    distill_source: str = "base"
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
     # no base call per gradient step; an approximation, untested on learning curves).
     td_bootstrap: str = "action_critic"
@@ -205,7 +208,7 @@ class DSRLNAAgent(nn.Module):
     def distillation_pairs(self, s: Tensor, base, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """Pairs for replay rows being stored, from their observation features s [n, C]: {"distill_noise":
         w ~ N(0, I) [n, H*A], "distill_chunk": pi_dp(s, w) [n, n_act*A]} (see lerobot_dfx.agents.distillation)."""
-        return distillation_pairs(base, s, generator)
+        return distillation_pairs(base, s, self.noise_shape, generator)
 
     def _min_heads(self, q: Tensor, generator: torch.Generator | None) -> Tensor:
         """min over the target heads: all K, or target_heads of them drawn at random."""
@@ -287,7 +290,7 @@ class DSRLNAAgent(nn.Module):
         fresh = [b["obs"] for b, st in zip(batches, stored, strict=True) if not st]
         made = iter(())
         if fresh:
-            made_pairs = distillation_pairs(base, torch.cat(fresh), generator)
+            made_pairs = distillation_pairs(base, torch.cat(fresh), self.noise_shape, generator)
             sizes = [len(f) for f in fresh]
             made = iter(zip(made_pairs["distill_noise"].split(sizes), made_pairs["distill_chunk"].split(sizes), strict=True))
         ws, chunks = [], []

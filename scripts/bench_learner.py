@@ -1,0 +1,127 @@
+"""Benchmark of the DSRL-NA learner: gradient steps per second of the earlier update path and of the new ones,
+side by side in one process, decision round by decision round, interleaved (so load on a shared machine hits all
+paths alike).
+
+One decision round of the fleet = what the trainer does after N agents decided: `gradient_steps` updates (the
+paths below all take the same widths, ensemble, batch, gradient_steps and noise_critic_steps from DSRLConfig):
+
+- per_step: the earlier update (update_path='per_step'): every gradient step runs Q^A TD, noise_critic_steps
+  distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through the base per
+  step at the defaults).
+- default (paper-exact): the reference's schedule (update_path='round', distill_source='base'): gradient steps,
+  then the distillation once per round on fresh batches, pairs fresh through the base.
+- stored (option): the same schedule with distillation pairs stored in the replay rows (distill_source='stored');
+  the round also pays for the pairs of its N new rows (agent.distillation_pairs, one base call of N rows), as the
+  collector will when it stores them.
+- noise_critic (approximation, not a default): stored plus td_bootstrap='noise_critic' (no base call in a
+  gradient step).
+
+    .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
+
+Prints one `updates/s` line per path and, last, `learner speedup: <x>x` (the default over per_step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_foundation import make_base  # noqa: E402
+
+from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
+from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
+from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
+
+PATHS = {
+    "per_step": dict(update_path="per_step"),
+    "default": dict(),
+    "stored": dict(distill_source="stored"),
+    "noise_critic": dict(distill_source="stored", td_bootstrap="noise_critic"),
+}
+
+
+def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, generator) -> ReplayBuffer:
+    """A replay buffer of synthetic rows (random features, chunks in [-1, 1], sparse rewards), with pairs."""
+    noise_dim = dims["noise_shape"][0] * dims["noise_shape"][1]
+    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=True)
+    for start in range(0, rows, 256):
+        n = min(256, rows - start)
+        obs = torch.randn(n, dims["obs_dim"], generator=generator)
+        terminal = torch.rand(n, generator=generator) < terminal_fraction
+        buffer.add(obs=obs, noise=torch.randn(n, noise_dim, generator=generator),
+                   chunk=torch.rand(n, dims["chunk_dim"], generator=generator) * 2 - 1,
+                   reward=(torch.rand(n, generator=generator) < 0.1).float(),
+                   next_obs=torch.randn(n, dims["obs_dim"], generator=generator), terminal=terminal,
+                   truncated=torch.zeros(n, dtype=torch.bool), executed=torch.full((n,), 4),
+                   nsteps=torch.ones(n, dtype=torch.long), **agent.distillation_pairs(obs, base, generator))
+    return buffer
+
+
+def make_round(name: str, agent, base, buffer, n_envs: int, generator):
+    """One decision round of path `name` as a function of no arguments."""
+    sample = lambda: buffer.sample(agent.cfg.batch_size, generator)  # noqa: E731
+    new_obs = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator)
+
+    def one_round():
+        if name in ("stored", "noise_critic"):  # the pairs of this round's N new rows
+            agent.distillation_pairs(new_obs, base, generator)
+        agent.train_round(sample, base, generator)
+
+    return one_round
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--base", default="outputs/bases/two_route")
+    parser.add_argument("--steps", type=int, default=4, help="DDIM steps (the finetune default is 4)")
+    parser.add_argument("--n-envs", type=int, default=4, help="fleet size N: new replay rows per decision round")
+    parser.add_argument("--rounds", type=int, default=40, help="timed decision rounds per path")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
+    parser.add_argument("--terminal-fraction", type=float, default=0.0,
+                        help="share of terminal replay rows (their TD target needs no base call); 0 = worst case")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    base, source = make_base(args.base, args.steps)
+    dims = agent_dims(base)
+    cfg = DSRLConfig()
+    agents = {}
+    for name, overrides in PATHS.items():
+        torch.manual_seed(0)
+        agents[name] = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"],
+                                   dataclasses.replace(cfg, **overrides))
+    g = torch.Generator().manual_seed(0)
+    buffer = filled_buffer(agents["stored"], base, dims, 4096, args.terminal_fraction, g)
+    rounds = {n: make_round(n, a, base, buffer, args.n_envs, g) for n, a in agents.items()}
+    print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, "
+          f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps}, noise_critic_steps "
+          f"{cfg.noise_critic_steps} per round; fleet {args.n_envs}; terminal rows {args.terminal_fraction:.0%}; "
+          f"torch threads {torch.get_num_threads()}")
+    for fn in rounds.values():  # warm-up
+        fn()
+    spent = dict.fromkeys(rounds, 0.0)
+    for _ in range(args.rounds):  # interleaved: one round of each path in turn
+        for name, fn in rounds.items():
+            t = time.perf_counter()
+            fn()
+            spent[name] += time.perf_counter() - t
+    rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
+    notes = {"per_step": "earlier update: distillation in every step, pairs through the base",
+             "default": "reference schedule, fresh pairs through the base (paper-exact)",
+             "stored": "option: reference schedule, stored pairs (+ this round's), base only for a'",
+             "noise_critic": "approximation, not a default: TD bootstrap through Q^W, no base in a step"}
+    for name in rounds:
+        print(f"{name:>12}: {rate[name]:7.2f} updates/s  ({spent[name] / args.rounds * 1e3:6.1f} ms/round; "
+              f"{notes[name]})")
+    print(f"stored-pairs option speedup: {rate['stored'] / rate['per_step']:.2f}x; "
+          f"noise_critic (approximation) speedup: {rate['noise_critic'] / rate['per_step']:.2f}x")
+    print(f"learner speedup: {rate['default'] / rate['per_step']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
