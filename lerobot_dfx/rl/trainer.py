@@ -110,8 +110,10 @@ class Trainer:
         self.base.check_compatible(*env_feature_shapes(self.venv))
         self.dims = dims = agent_dims(self.base)
         self.agent = make_agent(cfg.algorithm, dims)
+        # DSRL-NA's distill_source='stored': each row carries a distillation pair made once when it is stored.
+        self.store_pairs = getattr(cfg.algorithm, "distill_source", "base") == "stored"
         self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
-                                   dims["chunk_dim"])
+                                   dims["chunk_dim"], distill_pairs=self.store_pairs)
         # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
         self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
         self.offline = load_demo_replay(cfg, self.base) if cfg.uses_demos() else None
@@ -199,6 +201,8 @@ class Trainer:
         self.bar.update(self.cfg.n_envs * self.world)
         decisions = 0 if rows is None else len(rows["reward"])
         if rows is not None and (rows := self.nstep.add(rows)) is not None:
+            if self.store_pairs:
+                rows.update(self.agent.distillation_pairs(rows["obs"], self.base, self.generator))
             self.buffer.add(**rows)
         buffered = len(self.buffer)
         if self.world > 1:
@@ -207,16 +211,24 @@ class Trainer:
         return decisions, buffered
 
     def train(self, decisions: int) -> None:
-        """`gradient_steps` updates per finished fleet decision round (fractional rounds owed to later steps)."""
+        """`gradient_steps` updates per finished fleet decision round (fractional rounds owed to later steps), as
+        one training call of the agent: DSRL-NA's `train_round` (its gradient steps, then the noise critic's
+        distillation once, as the reference), ResFiT's updates one by one."""
         algo_cfg, loop = self.cfg.algorithm, self.loop
         loop.owed_updates += algo_cfg.gradient_steps * decisions / (self.cfg.n_envs * self.world)
-        while loop.owed_updates >= 1:
-            batch = sample_batch(self.buffer, self.offline, algo_cfg, self.generator)
-            loop.last = self.agent.update(batch, self.base, self.generator)
-            if self.explorer is not None:  # the baseline's models learn at the agent's pace
-                loop.last.update(self.explorer.update(self.generator))
-            loop.updates += 1
-            loop.owed_updates -= 1
+        steps = int(loop.owed_updates)
+        if steps == 0:
+            return
+        sample = lambda: sample_batch(self.buffer, self.offline, algo_cfg, self.generator)  # noqa: E731
+        if hasattr(self.agent, "train_round"):
+            loop.last = self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps)
+        else:
+            for _ in range(steps):
+                loop.last = self.agent.update(sample(), self.base, self.generator)
+        for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at the agent's pace
+            loop.last.update(self.explorer.update(self.generator))
+        loop.updates += steps
+        loop.owed_updates -= steps
 
     # ---- evaluation, checkpoints ---------------------------------------------------------------------------------
     def evaluate_and_checkpoint(self, steps: int) -> None:
