@@ -69,12 +69,15 @@ def test_round_trip_gives_identical_actions(algo, base_dir, tmp_path):
 
     history = random_history(base, batch=3, seed=1)
     s = base.condition(history)
-    expected = agent.policy_chunk(s, base, generator=torch.Generator().manual_seed(7))
+    mode = policy.config.policy_mode  # the saved policy acts in its saved mode
+    expected = agent.policy_chunk(s, base, generator=torch.Generator().manual_seed(7), mode=mode)
     normalized = base.normalize_observation(history)
     policy.generator = torch.Generator().manual_seed(7)
     assert torch.equal(policy.predict_action_chunk(normalized), expected)
     # An explicit noise gives the same chunk as the same noise drawn inside (ResFiT) / is ignored (DSRL).
-    noise = torch.randn((3, *base.noise_shape), generator=torch.Generator().manual_seed(7))
+    generator = torch.Generator().manual_seed(7)
+    noise = torch.randn((3, *base.noise_shape), generator=generator)
+    policy.generator = generator if algo == "resfit" else torch.Generator().manual_seed(7)
     assert torch.equal(policy.predict_action_chunk(normalized, noise=noise), expected)
     # A second load acts the same as the first.
     again = DfxFinetunedPolicy.from_pretrained(out)
@@ -142,8 +145,10 @@ def test_self_contained_folder_moves(base_dir, tmp_path):
     shutil.move(str(out), moved)
     policy = DfxFinetunedPolicy.from_pretrained(moved)
     history = random_history(base, batch=1)
+    policy.generator = torch.Generator().manual_seed(3)
     assert torch.equal(policy.predict_action_chunk(base.normalize_observation(history)),
-                       agent.policy_chunk(base.condition(history), base))
+                       agent.policy_chunk(base.condition(history), base, torch.Generator().manual_seed(3),
+                                          mode=policy.config.policy_mode))
 
 
 def test_a_folder_without_a_dfx_finetuned_config_is_not_a_finetuned_policy(tmp_path):

@@ -200,9 +200,13 @@ class DSRLNAAgent(nn.Module):
         return noises, base.sample_conditioned(s, noises)
 
     @torch.no_grad()
-    def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None) -> Tensor:
-        """Exploration off: the base steered by the actor's deterministic noise w = b tanh(mu(s)). [B, n_act, A]."""
-        return base.sample_conditioned(s, self.deterministic_noise(s))
+    def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None,
+                     mode: str = "stochastic") -> Tensor:
+        """Exploration off: the base steered by the actor's noise, a sample w ~ pi_theta(s) ('stochastic', what the
+        reference evaluates) or its mode w = b tanh(mu(s)) ('deterministic'). [B, n_act, A]."""
+        if mode == "deterministic":
+            return base.sample_conditioned(s, self.deterministic_noise(s))
+        return base.sample_conditioned(s, self.sample_noise(s, 1, generator=generator)[:, 0])
 
 
     # ---- learning --------------------------------------------------------------------------------------------

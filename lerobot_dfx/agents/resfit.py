@@ -167,11 +167,14 @@ class ResFiTAgent(nn.Module):
         return noises, chunks
 
     @torch.no_grad()
-    def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None) -> Tensor:
-        """Exploration off: a_base (w ~ N(0, I)) plus the residual, no noise. [B, n_act, A]."""
+    def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None,
+                     mode: str = "deterministic") -> Tensor:
+        """Exploration off: a_base (w ~ N(0, I)) plus the residual ('deterministic': no noise on the residual, the
+        reference's evaluation; 'stochastic': with the actor's exploration noise). [B, n_act, A]."""
         noise = torch.randn((s.shape[0], *self.noise_shape), generator=generator)
         a_base = base.sample_conditioned(s, noise)
-        return self.residual_chunk(s, a_base.flatten(1)).reshape(a_base.shape)
+        std = self.cfg.exploration_std if mode == "stochastic" else 0.0
+        return self.residual_chunk(s, a_base.flatten(1), std, generator).reshape(a_base.shape)
 
     # ---- learning --------------------------------------------------------------------------------------------
     @torch.no_grad()

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_dfx.config_types import PolicyRef
-from lerobot_dfx.validation import at_least, recheck, require
+from lerobot_dfx.validation import at_least, one_of, recheck, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream
 
 
@@ -31,6 +31,9 @@ class EvalConfig:
     output: str = "outputs/eval/eval.json"
     # Torch device.
     device: str = "cpu"
+    # How a finetuned policy acts: 'stochastic' or 'deterministic' (see `lerobot-dfx finetune --eval_modes`);
+    # empty: the mode it was saved with. Ignored for a plain base (always fed N(0, I) noise).
+    policy_mode: str = ""
     # Stream the executed chunks and episode results to Rerun (--rerun.mode=spawn|connect|save), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)
 
@@ -48,6 +51,7 @@ class EvalConfig:
                 f"the path of the JSON report file to write, not an existing folder (e.g. "
                 f"--output={Path(self.output or '.') / 'eval.json'})")
         check_device(self.device)
+        one_of(self, "policy_mode", ("", "stochastic", "deterministic"))
 
     def validate(self) -> None:
         """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
@@ -69,7 +73,7 @@ def evaluate(cfg: EvalConfig) -> dict:
 
     if is_finetuned_dir(cfg.policy.path):  # a `lerobot-dfx finetune` run: actor -> base, exploration off
         policy = load_finetuned(cfg.policy.path, device=cfg.device, num_inference_steps=cfg.num_inference_steps,
-                                seed=cfg.seed, revision=cfg.policy.revision)
+                                seed=cfg.seed, revision=cfg.policy.revision, mode=cfg.policy_mode or None)
         base = policy.base
     else:  # a plain pretrained base fed N(0, I) noise
         base = FrozenBase.from_pretrained(
@@ -88,6 +92,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         stream.close()
         venv.close()
     report = {"task": cfg.task, "policy": cfg.policy.path, "num_inference_steps": base.num_inference_steps,
+              "policy_mode": getattr(policy, "mode", "base"),
               **summarize(results), "config": asdict(cfg)}
     if cfg.output:
         Path(cfg.output).parent.mkdir(parents=True, exist_ok=True)
@@ -98,7 +103,8 @@ def evaluate(cfg: EvalConfig) -> dict:
 def format_report(report: dict) -> str:
     lo, hi = report["success_ci95"]
     return (
-        f"{report['task']}: success {report['success_rate']:.3f} (95% CI {lo:.3f}-{hi:.3f}) over "
+        f"{report['task']} ({report.get('policy_mode', 'base')} policy): success {report['success_rate']:.3f} "
+        f"(95% CI {lo:.3f}-{hi:.3f}) over "
         f"{report['episodes']} episodes, return {report['return_mean']:.3f} ± {report['return_std']:.3f}, "
         f"mean length {report['length_mean']:.1f}"
     )

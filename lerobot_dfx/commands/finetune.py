@@ -24,7 +24,7 @@ from lerobot_dfx.errors import CheckpointError, ConfigError
 from lerobot_dfx.exploration.config import DFExpEnseConfig, ExplorationConfig, make_exploration
 from lerobot_dfx.exploration.explorers import ExplorerConfig
 from lerobot_dfx.utils import seed_everything
-from lerobot_dfx.validation import FieldError, at_least, not_a_file
+from lerobot_dfx.validation import FieldError, at_least, not_a_file, one_of, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig
 
 log = logging.getLogger(__name__)
@@ -67,6 +67,14 @@ class FinetuneConfig:
     eval_episodes: int = 100
     # Parallel envs of the evaluation vector env.
     eval_n_envs: int = 10
+    # How each evaluation runs the finetuned policy (exploration off), one evaluation per mode: 'stochastic' (DSRL:
+    # a sample of the noise actor, the DSRL reference's metric; ResFiT: the residual with its exploration noise)
+    # and/or 'deterministic' (DSRL: w = b tanh(mu(s)); ResFiT: the residual alone, the ResFiT reference's). The
+    # first mode is the one reported as eval_success_rate; every mode gets its own eval_<mode>_* columns.
+    eval_modes: list[str] = field(default_factory=lambda: ["stochastic", "deterministic"])
+    # How the saved LeRobot policy acts: 'best' (the mode with the higher final evaluation, ties to the first of
+    # eval_modes), 'stochastic' or 'deterministic'. `lerobot-dfx eval --policy_mode=` can run the other.
+    policy_mode: str = "best"
     # DDIM / Euler inference steps of the frozen base during finetuning and its evals (paper: 8 for RoboMimic,
     # 5 for Gym); null keeps the checkpoint's. 4 is the CPU-sized default: the built-in base scores the same with
     # 4 as with 8 (0.450 vs 0.425 over 200 episodes) at half the cost.
@@ -111,6 +119,11 @@ class FinetuneConfig:
         for name in ("learning_starts", "seed", "checkpoint_every", "cluster_size", "torch_threads"):
             at_least(self, name, 0)
         at_least(self, "num_inference_steps", 1, none_ok=True)
+        from lerobot_dfx.policies.finetuned import POLICY_MODES
+
+        require(self, "eval_modes", bool(self.eval_modes) and set(self.eval_modes) <= set(POLICY_MODES)
+                and len(set(self.eval_modes)) == len(self.eval_modes), f"a non-empty list of distinct {POLICY_MODES}")
+        one_of(self, "policy_mode", ("best", *POLICY_MODES))
         not_a_file(self, "output_dir")
         from lerobot_dfx.envs import get_task
 

@@ -32,6 +32,8 @@ from lerobot_dfx.policies.frozen_base import FrozenBase
 log = logging.getLogger(__name__)
 
 POLICY_TYPE = "dfx_finetuned"
+# How a finetuned policy acts (see FinetunedPolicy).
+POLICY_MODES = ("stochastic", "deterministic")
 CARD_NAME = "README.md"
 CURVE_NAME = "learning_curve.png"
 
@@ -40,18 +42,22 @@ __all__ = ["FinetunedPolicy", "agent_dims", "is_finetuned_dir", "load_finetuned"
 
 
 class FinetunedPolicy:
-    """What evaluation runs: DSRL's base fed the actor's deterministic noise w = b tanh(mu(s)), or ResFiT's base
-    sample plus the residual, without exploration noise."""
+    """What evaluation runs, exploration off, in one of two modes. DSRL: the base fed a sample of the noise actor
+    ('stochastic', what the DSRL reference evaluates) or its mode w = b tanh(mu(s)) ('deterministic'). ResFiT: the
+    base's sample plus the residual, with ('stochastic') or without ('deterministic', the reference's) the actor's
+    exploration noise."""
 
-    def __init__(self, base: FrozenBase, agent, seed: int = 0):
-        self.base, self.agent = base, agent
+    def __init__(self, base: FrozenBase, agent, seed: int = 0, mode: str = "stochastic"):
+        if mode not in POLICY_MODES:
+            raise ValueError(f"mode must be one of {POLICY_MODES}, got {mode!r}")
+        self.base, self.agent, self.mode = base, agent, mode
         self.n_obs_steps = base.n_obs_steps
-        self.generator = torch.Generator().manual_seed(seed)  # ResFiT samples the base's noise at eval
+        self.generator = torch.Generator().manual_seed(seed)  # the actor's (and ResFiT's base) noise at eval
 
     @torch.no_grad()
     def act(self, observation) -> np.ndarray:
         s = self.base.condition(observation)
-        chunk = self.agent.policy_chunk(s, self.base, generator=self.generator)
+        chunk = self.agent.policy_chunk(s, self.base, generator=self.generator, mode=self.mode)
         return self.base.to_env_action(chunk).cpu().numpy()
 
 
@@ -85,6 +91,7 @@ def finetuned_config(agent, run_config: dict, dims: dict, base_dir: Path) -> Dfx
         base_path=EMBEDDED_BASE, base_source=str(base_ref.get("path", "")),
         base_source_revision=base_ref.get("revision"), base_type=bc.type,
         num_inference_steps=run_config.get("num_inference_steps"), algo=algo,
+        policy_mode=run_config.get("policy_mode_deployed", "stochastic"),
         dsrl=agent.cfg if algo == "dsrl" else DSRLConfig(),
         resfit=agent.cfg if algo == "resfit" else ResFiTConfig(),
         obs_dim=int(dims["obs_dim"]), noise_shape=[int(x) for x in dims["noise_shape"]], chunk_dim=int(dims["chunk_dim"]),
@@ -176,11 +183,20 @@ def _card_evaluation(rows: list[dict], metric: str, episodes) -> list[str]:
         ci = f" (95% Wilson interval {lo:.3f}-{hi:.3f})" if lo is not None and hi is not None else ""
         lines.append(f"Final eval success rate **{last['eval_success_rate']:.3f}**{ci} over {episodes} episodes "
                      f"after {last['env_steps']} env steps (before finetuning: {first['eval_success_rate']:.3f}).")
-    lines += ["", "| env steps | success rate | 95% interval | return |", "|---:|---:|---:|---:|"]
+    if evaluated := [m for m in POLICY_MODES if f"eval_{m}_success_rate" in last]:
+        lines.append(f"Policy modes evaluated: {', '.join(evaluated)} (stochastic: a sample of the actor; "
+                     "deterministic: its mode); the run's first eval mode is the headline figure.")
+    modes = [m for m in POLICY_MODES if f"eval_{m}_success_rate" in last] or [None]
+    prefixes = [f"eval_{m}_" if m else "eval_" for m in modes]
+    names = [f"{m} " if m else "" for m in modes]
+    lines += ["", "| env steps | " + " | ".join(f"{n}success rate | {n}95% interval | {n}return" for n in names) + " |",
+              "|---:|" + "---:|---:|---:|" * len(modes)]
     for r in rows:
-        interval = (f"{r['eval_success_lo']:.3f}-{r['eval_success_hi']:.3f}" if "eval_success_lo" in r else "")
-        lines.append(f"| {r['env_steps']} | {r['eval_success_rate']:.3f} | {interval} | "
-                     f"{r.get('eval_return', float('nan')):.3f} |")
+        cells = [f"{r[p + 'success_rate']:.3f} | {r[p + 'success_lo']:.3f}-{r[p + 'success_hi']:.3f} | "
+                 f"{r.get(p + 'return', float('nan')):.3f}" if p + "success_lo" in r else
+                 f"{r.get(p + 'success_rate', float('nan')):.3f} |  | {r.get(p + 'return', float('nan')):.3f}"
+                 for p in prefixes]
+        lines.append(f"| {r['env_steps']} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -228,6 +244,7 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
         + "; a copy is in `base/` |",
         f"| inference steps of the base | {config.num_inference_steps} |",
         f"| seed | {config.seed} |",
+        f"| acts in mode | `{config.policy_mode}` (the mode that evaluated better at the end of the run, unless chosen) |",
     ]
     if rows:
         lines += _card_evaluation(rows, metric, run_config.get("eval_episodes", "?"))
@@ -291,9 +308,10 @@ def load_finetuned_policy(path: str | os.PathLike, device: str = "cpu", num_infe
 
 
 def load_finetuned(directory: str | Path, device: str = "cpu", num_inference_steps: int | None = None,
-                   seed: int = 0, revision: str | None = None) -> FinetunedPolicy:
+                   seed: int = 0, revision: str | None = None, mode: str | None = None) -> FinetunedPolicy:
+    """The finetuned policy of a folder or Hub id, acting in `mode` (default: the mode it was saved with)."""
     policy = load_finetuned_policy(directory, device=device, num_inference_steps=num_inference_steps, revision=revision)
-    return FinetunedPolicy(policy.base, policy.agent.eval(), seed=seed)
+    return FinetunedPolicy(policy.base, policy.agent.eval(), seed=seed, mode=mode or policy.config.policy_mode)
 
 
 def push_to_finetuned(folder: str | Path, repo_id: str, private: bool = False, **kwargs) -> str:

@@ -347,7 +347,7 @@ def set_generator_state(generator: torch.Generator, state: Tensor) -> None:
 
 
 # ---- a finetune run's learner: everything a resumed run needs ------------------------------------------------------
-def learner_state(agent, explorer, buffer, nstep, collector, policy, generator, loop: dict, rows) -> dict:
+def learner_state(agent, explorer, buffer, nstep, collector, policies: dict, generator, loop: dict, rows) -> dict:
     """Everything a resumed run needs to continue learning exactly where this one stood (see LoopState)."""
     return {
         "agent": agent_state(agent),
@@ -355,7 +355,7 @@ def learner_state(agent, explorer, buffer, nstep, collector, policy, generator, 
         "buffer": buffer.state_dict(),
         "nstep_pending": [dict(row) for queue in nstep.pending for row in queue],
         "generators": {"update": generator_state(generator), "collector": generator_state(collector.generator),
-                       "policy": generator_state(policy.generator)},
+                       **{f"policy_{mode}": generator_state(p.generator) for mode, p in policies.items()}},
         "rng": rng_state(),
         "stats": asdict(collector.stats),
         "loop": dict(loop),
@@ -363,7 +363,7 @@ def learner_state(agent, explorer, buffer, nstep, collector, policy, generator, 
     }
 
 
-def restore_learner(state, agent, explorer, buffer, collector, policy, generator) -> dict:
+def restore_learner(state, agent, explorer, buffer, collector, policies: dict, generator) -> dict:
     """Load `learner_state` back. N-step windows that were pending enter the buffer as cut windows (fewer than n
     decisions, bootstrapping from their last next_obs): their episodes do not continue after a resume."""
     from lerobot_dfx.rl.collector import CollectorStats
@@ -378,7 +378,8 @@ def restore_learner(state, agent, explorer, buffer, collector, policy, generator
         buffer.add(**{k: torch.stack([torch.as_tensor(r[k]) for r in pending]) for k in pending[0] if k != "agent"})
     set_generator_state(generator, state["generators"]["update"])
     set_generator_state(collector.generator, state["generators"]["collector"])
-    set_generator_state(policy.generator, state["generators"]["policy"])
+    for mode, policy in policies.items():  # the evaluation policies, one per mode
+        set_generator_state(policy.generator, state["generators"][f"policy_{mode}"])
     set_rng_state(state["rng"])
     collector.stats = CollectorStats(**state["stats"])
     return dict(state["loop"])

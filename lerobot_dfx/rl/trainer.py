@@ -132,7 +132,9 @@ class Trainer:
             share_learner_(self.agent, self.ctx)
         self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
                                         explorer=self.explorer, ctx=self.ctx)
-        self.policy = FinetunedPolicy(self.base, self.agent, seed=cfg.seed)
+        # One evaluation policy per mode, each with its own noise stream (the same for every mode).
+        self.policies = {mode: FinetunedPolicy(self.base, self.agent, seed=cfg.seed, mode=mode)
+                         for mode in cfg.eval_modes}
         self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
 
     def _restore(self) -> list[dict]:
@@ -140,7 +142,7 @@ class Trainer:
 
         step, state = self.resumed
         self.loop = LoopState(**restore_learner(state, self.agent, self.explorer, self.buffer, self.collector,
-                                                self.policy, self.generator))
+                                                self.policies, self.generator))
         log.info("resumed %s at %d env steps (%d replay rows, %d updates)", self.out, step * self.world,
                  len(self.buffer), self.loop.updates)
         return state["metrics_rows"]
@@ -242,28 +244,34 @@ class Trainer:
             self.checkpoint()
 
     def evaluate(self, steps: int) -> dict:
-        cfg = self.cfg
+        """One evaluation per mode of cfg.eval_modes; the first mode's figures are the row's eval_success_rate."""
+        cfg, row = self.cfg, {"env_steps": steps}
         self.agent.eval()
-        ev = evaluate_policy(self.policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
-                             progress=f"eval at {steps}" if self.progress else None)
+        for mode, policy in self.policies.items():
+            ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
+                                 progress=f"eval {mode} at {steps}" if self.progress else None)
+            row.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
+                        f"eval_{mode}_success_hi": ev["success_ci95"][1], f"eval_{mode}_return": ev["return_mean"],
+                        f"eval_{mode}_env_faults": ev["env_faults"]})
         self.agent.train()
+        first = cfg.eval_modes[0]
         row = {"env_steps": steps, "wall_s": round(time.time() - self.t0, 1),
-               "eval_success_rate": ev["success_rate"], "eval_success_lo": ev["success_ci95"][0],
-               "eval_success_hi": ev["success_ci95"][1], "eval_return": ev["return_mean"],
-               "eval_env_faults": ev["env_faults"], **self.collector.stats.snapshot(), **self.loop.last,
-               "updates": self.loop.updates}
+               **{f"eval_{k}": row[f"eval_{first}_{k}"] for k in ("success_rate", "success_lo", "success_hi", "return",
+                                                                   "env_faults")},
+               **row, **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates}
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
         self.metrics.write(row)
         self.stream.log_scalars(row)
-        self.bar.set_postfix(eval_success=f"{ev['success_rate']:.2f}")
-        log.info("env steps %d: eval success %.3f", steps, ev["success_rate"])
+        self.bar.set_postfix(eval_success=f"{row['eval_success_rate']:.2f}")
+        log.info("env steps %d: eval success %s", steps,
+                 ", ".join(f"{m} {row[f'eval_{m}_success_rate']:.3f}" for m in cfg.eval_modes))
         return row
 
     def checkpoint(self) -> None:
         from lerobot_dfx.rl.checkpoint import learner_state, save_checkpoint
 
         rows = self.metrics.rows if self.main else []
-        state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.policy,
+        state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.policies,
                               self.generator, {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows)
         save_checkpoint(self.ckpt_dir, self.collector.stats.env_steps, state)
 
@@ -284,6 +292,8 @@ class Trainer:
         if not self.main:
             self.ctx.barrier()  # the shared learner is the same on every shard
             return {"output_dir": str(self.out), "rank": self.ctx.rank, "env_steps": self.env_steps}
+        self.run_config["policy_mode_deployed"] = self.deployed_mode()
+        (self.out / "run_config.json").write_text(json.dumps(self.run_config, indent=2))
         save_finetuned(self.out, self.agent, self.run_config, self.dims)
         summary = self.summary()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -296,6 +306,17 @@ class Trainer:
             log.info("pushed %s to %s", self.out, summary["hub_url"])
         return summary
 
+    def deployed_mode(self) -> str:
+        """How the saved policy acts: cfg.policy_mode, or for 'best' the mode with the higher final evaluation
+        (success, or return for tasks scored by return; ties go to the first of eval_modes)."""
+        from lerobot_dfx.envs import get_task
+
+        if self.cfg.policy_mode != "best":
+            return self.cfg.policy_mode
+        key = "return" if get_task(self.cfg.task).metric == "return" else "success_rate"
+        final = self.metrics.rows[-1]
+        return max(self.cfg.eval_modes, key=lambda m: (final[f"eval_{m}_{key}"], -self.cfg.eval_modes.index(m)))
+
     def summary(self) -> dict:
         from lerobot_dfx.envs import get_task
 
@@ -307,4 +328,6 @@ class Trainer:
                 "metric": get_task(cfg.task).metric, "env_steps": final["env_steps"],
                 "updates": self.loop.updates, "wall_s": round(time.time() - self.t0, 1), "preset": cfg.method,
                 "algo": cfg.algo, "resumed_from": None if self.resumed is None else self.resumed[0] * self.world,
-                "world_size": self.world}
+                "world_size": self.world, "policy_mode": self.run_config["policy_mode_deployed"],
+                **{f"final_eval_{m}_success_rate": final[f"eval_{m}_success_rate"] for m in cfg.eval_modes},
+                **{f"initial_eval_{m}_success_rate": first[f"eval_{m}_success_rate"] for m in cfg.eval_modes}}

@@ -40,6 +40,10 @@ class DfxFinetunedConfig(PreTrainedConfig):
     num_inference_steps: int | None = None
     # 'dsrl' (noise actor steering the base's initial noise) or 'resfit' (residual on the base's chunk).
     algo: str = "dsrl"
+    # How it acts: 'stochastic' (DSRL: a sample of the noise actor; ResFiT: the residual with its exploration noise)
+    # or 'deterministic' (DSRL: w = b tanh(mu(s)); ResFiT: the residual alone). `lerobot-dfx finetune` saves the mode
+    # that evaluated better at the end of the run (its --policy_mode).
+    policy_mode: str = "stochastic"
     # Hyperparameters of the algorithm (only the one named by `algo` is used; they fix the network shapes).
     dsrl: DSRLConfig = field(default_factory=DSRLConfig)
     resfit: ResFiTConfig = field(default_factory=ResFiTConfig)
@@ -63,6 +67,8 @@ class DfxFinetunedConfig(PreTrainedConfig):
         super().__post_init__()
         if self.algo not in ("dsrl", "resfit"):
             raise ValueError(f"algo must be 'dsrl' or 'resfit', got {self.algo!r}")
+        if self.policy_mode not in ("stochastic", "deterministic"):
+            raise ValueError(f"policy_mode must be 'stochastic' or 'deterministic', got {self.policy_mode!r}")
         if self.n_action_steps < 1 or self.n_obs_steps < 1:
             raise ValueError("n_obs_steps and n_action_steps must be >= 1")
 

@@ -183,15 +183,16 @@ class DfxFinetunedPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None, **kwargs) -> Tensor:
         """The normalized action chunk [B, n_action_steps, A] for a normalized observation history.
 
-        DSRL: the base fed the actor's deterministic noise (`noise` is ignored: the actor chooses it). ResFiT: the
-        base fed `noise` [B, horizon, A] (default: drawn from `self.generator`, or torch's global RNG) plus the
-        residual.
+        DSRL: the base fed the actor's noise, a sample or its mode as config.policy_mode says (`noise` is ignored:
+        the actor chooses it). ResFiT: the base fed `noise` [B, horizon, A] (default: drawn from `self.generator`,
+        or torch's global RNG) plus the residual (with its exploration noise when policy_mode is 'stochastic').
         """
         s = self.condition(batch)
         if noise is None or self.config.algo == "dsrl":
-            return self.agent.policy_chunk(s, self.base, generator=self.generator)
+            return self.agent.policy_chunk(s, self.base, generator=self.generator, mode=self.config.policy_mode)
         a_base = self.base.sample_conditioned(s, noise)
-        return self.agent.residual_chunk(s, a_base.flatten(1)).reshape(a_base.shape)
+        std = self.agent.cfg.exploration_std if self.config.policy_mode == "stochastic" else 0.0
+        return self.agent.residual_chunk(s, a_base.flatten(1), std, self.generator).reshape(a_base.shape)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None, **kwargs) -> Tensor:
