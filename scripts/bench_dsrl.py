@@ -14,6 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
@@ -25,7 +26,7 @@ from lerobot_dfx.agents.dsrl import (
     DSRLConfig,  # noqa: E402
     DSRLNAAgent,  # noqa: E402
 )
-from lerobot_dfx.envs import make_vector_env  # noqa: E402
+from lerobot_dfx.envs import make_env, make_vector_env  # noqa: E402
 from lerobot_dfx.exploration.config import make_exploration  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 from lerobot_dfx.rl.collector import FleetCollector  # noqa: E402
@@ -70,6 +71,24 @@ def main():
     ratio = per_decision["dfexpense"] / per_decision["vanilla"]
     print(f"per-decision collection compute, fleet of {args.n_envs}: vanilla {per_decision['vanilla'] * 1e3:.1f} ms, "
           f"dfexpense {per_decision['dfexpense'] * 1e3:.1f} ms -> ratio {ratio:.2f}x (aim <= 1.25x)")
+
+    # 1b. the cost of fleet normalization over all N x M candidates when the agents are out of step (time limits
+    # that end episodes mid-chunk): every agent scores its candidates whenever any decides ('fleet') vs only the
+    # deciding agents ('agent', isolated), over the same env steps.
+    rates = {}
+    for preset in ("dfexpense_isolated", "dfexpense"):
+        limits = [5 + (i % 4) for i in range(args.n_envs)]
+        venv = gym.vector.SyncVectorEnv([lambda t=t: make_env("two_route", max_episode_steps=t) for t in limits],
+                                        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        collector = FleetCollector(venv, base, agent, make_exploration(preset), seed=0)
+        collector.reset()
+        steps = 20 * args.repeats
+        rates[preset] = args.n_envs / time_it(collector.step, steps)
+        mean_set = collector.stats.snapshot()["norm_set_mean"]
+        print(f"  {preset}: {rates[preset]:.0f} env steps/s, mean normalization set {mean_set:.1f} candidates")
+        venv.close()
+    print(f"collection env steps/s with out-of-step agents, fleet-wide N x M scoring vs deciding agents only: "
+          f"{rates['dfexpense'] / rates['dfexpense_isolated']:.2f}x")
 
     # 2. gradient steps: batched ensemble vs a Python loop over the same heads
     b = cfg.batch_size

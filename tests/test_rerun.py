@@ -43,9 +43,9 @@ def test_finetune_saves_the_selector_scores(tiny_base_dir, tmp_path, monkeypatch
     decided = []  # (env_steps at the decision, Decision) as the selector made them
     decide = FleetCollector.decide
 
-    def recording_decide(self, agents):
+    def recording_decide(self, agents, scored=None):
         steps = self.stats.env_steps
-        decision = decide(self, agents)
+        decision = decide(self, agents, scored)
         decided.append((steps, decision))
         return decision
 

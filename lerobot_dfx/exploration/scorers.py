@@ -3,7 +3,7 @@ the deciding agents into `ExplorationTerms` (e [n, M] and its parts), which `sel
 
     EnsembleScorer        DF-ExpEnse / Max-Q in one process: e = v_bar + alpha * d_bar from the critic ensemble
     FleetEnsembleScorer   the same with the fleet's statistics all-reduced over torch.distributed shards (a
-                          collective: every shard calls it at every env step, with no deciding agent too)
+                          collective: every shard of the cluster calls it at every decision of the fleet)
     ExplorerScorer        E3B / Plan2Explore: the baselines' own models put their term in d's place
 
 `make_scorer` picks one from the exploration config; vanilla DSRL (one candidate, nothing to score) gets None.
@@ -21,17 +21,12 @@ from lerobot_dfx.exploration.scoring import ExplorationTerms, exploration_terms
 
 
 class CandidateScorer(Protocol):
-    # True when the scorer must be called at every env step of the fleet, even with no deciding agent.
-    collective: bool
-
     def terms(self, agents: np.ndarray, s: Tensor, raw_obs: dict, chunks: Tensor, q: Tensor) -> ExplorationTerms:
         """Terms of the candidates chunks [n, M, n_act, A] of `agents` at observation features s [n, C], with the
         critic ensemble's values q [n, M, K]; raw_obs holds the agents' current raw observations."""
 
 
 class EnsembleScorer:
-    collective = False
-
     def __init__(self, cfg: ExplorationConfig):
         self.cfg = cfg
 
@@ -41,8 +36,6 @@ class EnsembleScorer:
 
 class FleetEnsembleScorer(EnsembleScorer):
     """Fleet normalization over every shard of this rank's cluster (see exploration/fleet.py)."""
-
-    collective = True
 
     def __init__(self, cfg: ExplorationConfig, ctx):
         super().__init__(cfg)

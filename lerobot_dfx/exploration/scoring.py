@@ -36,6 +36,10 @@ class ExplorationTerms:
     d_bar: Tensor
     e: Tensor
 
+    def rows(self, index) -> ExplorationTerms:
+        """The terms of some agents only (index into N)."""
+        return ExplorationTerms(self.v[index], self.d[index], self.v_bar[index], self.d_bar[index], self.e[index])
+
 
 def _standardize(x: Tensor, dims: tuple[int, ...]) -> Tensor:
     mean = x.mean(dim=dims, keepdim=True)

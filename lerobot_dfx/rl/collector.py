@@ -2,11 +2,17 @@
 
 A decision of agent n executes its chosen chunk step by step; the chunk ends after its last action or at the end
 of the episode, whichever comes first (the rest of the chunk is dropped). Agents whose chunk ended at the same env
-step decide together: their N' x M candidate noises go through the frozen base in one batched call and all
-candidate chunks through the critic ensemble in one call; the exploration's scorer
-(`lerobot_dfx.exploration.scorers`) turns them into e, and each agent executes its choice. DF-ExpEnse normalizes
-over those N' agents (the whole fleet as long as the agents stay in step; an episode end mid-chunk moves an agent
-out of step).
+step decide together: their candidate noises go through the frozen base in one batched call and all candidate
+chunks through the critic ensemble in one call; the exploration's scorer (`lerobot_dfx.exploration.scorers`)
+turns them into e, and each deciding agent executes its choice.
+
+Fleet normalization over all N x M candidates, as the paper's: an episode end mid-chunk moves an agent out of step
+with the others, so the agents deciding at one env step are often only a few. With normalization 'fleet', whenever
+any agent of the fleet decides, *every* agent proposes and scores its M candidates at its current state (the
+non-deciding ones mid-chunk, their candidates used for the statistics only), so v and d are standardized over all
+N x M candidates at every decision. Under torchrun the shards first add up their deciding agents (one all-reduce
+of one number per env step), and all of them score when any does. The cost (a base call over N x M instead of
+N' x M at each decision) is measured in scripts/bench_dsrl.py. 'agent' and 'none' score the deciding agents only.
 
 Every finished decision becomes one replay row (see `ReplayBuffer`). Terminal and truncated are kept apart: the
 critic bootstraps through a time limit, not through a terminal. At an episode end the next observation is the
@@ -50,6 +56,8 @@ class CollectorStats:
     bcsr_chosen: int = 0
     chosen_index_sum: int = 0
     env_faults: int = 0  # episodes ended by an env fault (raised or non-finite step), see envs/faults.py
+    norm_candidates: int = 0  # candidates in the normalization sets of every decision, summed (the fleet's)
+    norm_sets: int = 0  # decisions (normalization sets)
     returns: list = field(default_factory=list)
 
     def snapshot(self) -> dict:
@@ -59,6 +67,7 @@ class CollectorStats:
             "bcsr_win_rate": self.bcsr_chosen / max(1, self.decisions),
             "chosen_index_mean": self.chosen_index_sum / max(1, self.decisions),
             "env_faults": self.env_faults,
+            "norm_set_mean": self.norm_candidates / max(1, self.norm_sets),  # N x M with fleet normalization
         }
 
 
@@ -70,9 +79,11 @@ class FleetCollector:
         self.explorer = explorer
         # What scores the candidates (None: vanilla, nothing to score). ctx: a shard of a distributed fleet
         # (lerobot_dfx.rl.distributed.DistributedContext), or None: one process. With fleet normalization the shards'
-        # statistics are all-reduced at every env step, deciding agents or not (the scorer is then `collective`).
+        # statistics are all-reduced at every decision of the fleet, every shard scoring all of its agents.
         self.scorer = make_scorer(exploration, explorer, ctx)
-        self.collective = self.scorer is not None and self.scorer.collective
+        self.ctx = ctx if ctx is not None and ctx.world_size > 1 else None
+        # Every agent scores its candidates whenever any agent decides (see the module docstring).
+        self.fleet_wide = self.scorer is not None and exploration.normalization == "fleet"
         self.spec = exploration.spec()
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
@@ -99,26 +110,45 @@ class FleetCollector:
 
     # ---- one decision for a subset of agents ------------------------------------------------------------------
     @torch.no_grad()
-    def decide(self, agents: np.ndarray) -> Decision | None:
+    def decide(self, agents: np.ndarray, scored: np.ndarray | None = None) -> Decision | None:
+        """Decide for `agents` (sorted indices), their candidates normalized together with those of `scored`
+        (sorted, a superset of agents; default: agents alone)."""
         cfg, spec, base = self.cfg, self.spec, self.base
-        if len(agents) == 0:  # none of this shard's agents decides: it still adds its (empty) share to the fleet's sums
-            self.scorer.terms(agents, None, {}, None, torch.empty(0, spec.m, self.agent.cfg.ensemble_size))
+        scored = agents if scored is None else scored
+        if len(scored) == 0:
             return None
-        s = base.condition({k: v[agents] for k, v in self.history.get().items()})  # [n, C]
+        s = base.condition({k: v[scored] for k, v in self.history.get().items()})  # [n, C]
         # [n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
         # its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk).
         noises, chunks = self.agent.propose_candidates(s, spec, base, generator=self.generator)
-        n, m = noises.shape[:2]
         terms, q = None, None
         if self.scorer is not None:
-            s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
-            q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)  # one call
-            raw = {k: v[agents] for k, v in self.obs.items()}
-            terms = self.scorer.terms(agents, s, raw, chunks, q)
+            terms, q = self._score(scored, s, chunks)
+        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long)  # the deciding rows of `scored`
+        s, noises, chunks = s[pos], noises[pos], chunks[pos]
+        if terms is not None:
+            terms, q = terms.rows(pos), q[pos]
             chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
         else:
-            chosen = torch.zeros(n, dtype=torch.long)
-        rows = torch.arange(n)
+            chosen = torch.zeros(len(agents), dtype=torch.long)
+        return self._execute(agents, s, noises, chunks, chosen, terms, q) if len(agents) else None
+
+    def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
+        """The ensemble's q [n, M, K] of every candidate (one call) and the scorer's terms, over `scored`."""
+        n, m = chunks.shape[:2]
+        s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
+        q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)
+        raw = {k: v[scored] for k, v in self.obs.items()}
+        terms = self.scorer.terms(scored, s, raw, chunks, q)
+        # Normalization sets: one over the fleet's candidates (every shard of the cluster), one per agent, or none.
+        shards = self.ctx.cluster_size if self.ctx is not None and self.fleet_wide else 1
+        self.stats.norm_candidates += n * m * shards
+        self.stats.norm_sets += {"fleet": 1, "agent": n}.get(self.cfg.normalization, n * m)
+        return terms, q
+
+    def _execute(self, agents, s, noises, chunks, chosen, terms, q) -> Decision:
+        """The deciding agents start their chosen chunks."""
+        rows, spec, base = torch.arange(len(agents)), self.spec, self.base
         self.obs_feat[agents] = s
         self.noise[agents] = noises[rows, chosen]
         self.chunk[agents] = chunks[rows, chosen]
@@ -135,12 +165,23 @@ class FleetCollector:
             self.on_decision(decision)
         return decision
 
+    def _anyone_decides(self, local: int) -> bool:
+        """Whether any agent of the fleet (every shard of this rank's cluster) decides at this env step."""
+        if self.ctx is None:
+            return local > 0
+        total = self.ctx.all_reduce_sum(torch.tensor([float(local)], dtype=torch.float64),
+                                        group=self.ctx.cluster_group)
+        return total.item() > 0
+
     # ---- one env step of the whole fleet ------------------------------------------------------------------------
     def step(self) -> dict[str, Tensor] | None:
         """Advance every agent by one env step; returns the replay rows of the decisions that finished (or None)."""
         chunk_len = self.base.n_action_steps
         need = np.flatnonzero(self.step_in_chunk >= chunk_len)
-        if len(need) or self.collective:
+        if self.fleet_wide:  # every agent's candidates enter the statistics whenever any agent decides
+            if self._anyone_decides(len(need)):
+                self.decide(need, scored=np.arange(self.n))
+        elif len(need):
             self.decide(need)
         actions = self.env_chunk[np.arange(self.n), self.step_in_chunk]
         obs, reward, terminated, truncated, info = self.venv.step(actions)
