@@ -38,6 +38,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
@@ -111,6 +112,9 @@ class DSRLConfig(AlgorithmConfig):
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
     # no base call per gradient step; an approximation, untested on learning curves).
     td_bootstrap: str = "action_critic"
+    # The noise actor's initialization: 'prior' (state-independent, samples with N(0, I)'s variance: the untrained
+    # actor acts like the base fed plain noise) or 'default' (PyTorch's, as the reference). See NoiseActor.
+    actor_init: str = "prior"
 
     def __post_init__(self):
         positive(self, "lr", "action_magnitude", "init_temperature")
@@ -126,18 +130,50 @@ class DSRLConfig(AlgorithmConfig):
         one_of(self, "update_path", UPDATE_PATHS)
         one_of(self, "distill_source", DISTILL_SOURCES)
         one_of(self, "td_bootstrap", TD_BOOTSTRAPS)
+        one_of(self, "actor_init", ("prior", "default"))
+
+
+def prior_log_std(b: float) -> float:
+    """log sigma such that b tanh(u), u ~ N(0, sigma^2), has the variance of the base's N(0, 1) noise per dimension
+    (the largest allowed sigma when b is too small to reach it). E[tanh(u)^2] by Gauss-Hermite quadrature."""
+    nodes, weights = np.polynomial.hermite_e.hermegauss(64)  # E[f(z)], z ~ N(0, 1) = sum w f(x) / sqrt(2 pi)
+    weights = weights / weights.sum()
+
+    def variance(log_std: float) -> float:
+        return float(b * b * (weights * np.tanh(math.exp(log_std) * nodes) ** 2).sum())
+
+    lo, hi = LOG_STD_MIN, LOG_STD_MAX
+    if variance(hi) <= 1.0:
+        return hi
+    for _ in range(60):  # bisection: the variance grows with sigma
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if variance(mid) < 1.0 else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 class NoiseActor(nn.Module):
-    """pi_theta(w | s): tanh-squashed Gaussian over the flattened noise, scaled by b."""
+    """pi_theta(w | s): tanh-squashed Gaussian over the flattened noise, scaled by b.
 
-    def __init__(self, obs_dim: int, noise_dim: int, hidden: int, layers: int, b: float, activation: str = "tanh"):
+    init 'prior': the last layer starts at zero weights, mu = 0 and log sigma = prior_log_std(b), so the untrained
+    actor is state-independent and its samples have the variance of N(0, I): it steers the base like the plain
+    noise the base was trained on (the stochastic evaluation at step 0 is the base's own). 'default': PyTorch's
+    initialization (the reference's), whose mu(s) offsets the noise state by state from the start.
+    """
+
+    def __init__(self, obs_dim: int, noise_dim: int, hidden: int, layers: int, b: float, activation: str = "tanh",
+                 init: str = "prior"):
         super().__init__()
         if b <= 0:
             raise ValueError(f"action magnitude b must be > 0, got {b}")
         self.b = b
         self.noise_dim = noise_dim
         self.net = mlp(obs_dim, hidden, 2 * noise_dim, layers, activation)
+        if init == "prior":
+            last = self.net[-1]
+            with torch.no_grad():
+                last.weight.zero_()
+                last.bias[:noise_dim] = 0.0
+                last.bias[noise_dim:] = prior_log_std(b)
 
     def _dist(self, s: Tensor) -> tuple[Tensor, Tensor]:
         mu, log_std = self.net(s).chunk(2, dim=-1)
@@ -166,7 +202,8 @@ class DSRLNAAgent(nn.Module):
         self.cfg = cfg
         self.noise_shape, self.chunk_dim = tuple(noise_shape), chunk_dim
         noise_dim = noise_shape[0] * noise_shape[1]
-        self.actor = NoiseActor(obs_dim, noise_dim, cfg.hidden, cfg.layers, cfg.action_magnitude, cfg.activation)
+        self.actor = NoiseActor(obs_dim, noise_dim, cfg.hidden, cfg.layers, cfg.action_magnitude, cfg.activation,
+                                cfg.actor_init)
         self.q_action = EnsembleMLP(cfg.ensemble_size, obs_dim + chunk_dim, cfg.hidden, cfg.layers, cfg.activation)
         self.q_action_target = copy.deepcopy(self.q_action).requires_grad_(False)
         self.q_noise = EnsembleMLP(cfg.ensemble_size, obs_dim + noise_dim, cfg.hidden, cfg.layers, cfg.activation)
