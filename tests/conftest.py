@@ -1,9 +1,13 @@
-"""Shared fixtures: a few expert demos and tiny bases trained on them (session-scoped: built once per run)."""
+"""Shared fixtures, session-scoped (built once per run): a few expert demos, tiny bases trained on them and one tiny
+finished finetune run; the tiny finetune arguments and the presets as exploration configs."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -15,6 +19,28 @@ os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 torch.set_num_threads(1)
 
 TINY_MODEL = dict(down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=8)
+
+
+def presets() -> dict:
+    """Every exploration preset by name -> the ExplorationConfig the finetune command resolves it to (the one place
+    the tests name that API: rename it here)."""
+    from lerobot_dfx.commands.finetune import PRESETS, FinetuneConfig
+
+    return {name: FinetuneConfig(preset=name).resolved_exploration() for name in PRESETS}
+
+
+def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):
+    """`lerobot-dfx finetune` arguments for a tiny DSRL-NA run on the built-in task (4 agents, tiny networks)."""
+    return [
+        "finetune", f"--base.path={base_dir}", f"--preset={preset}", f"--output_dir={out}", f"--seed={seed}",
+        f"--total_env_steps={steps}", "--eval_every=80", "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=4",
+        "--learning_starts=8", "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3",
+        "--agent.batch_size=8", "--agent.noise_critic_steps=1", "--agent.gradient_steps=1",
+    ]
+
+
+# Episodes of 10 steps (2-3 decisions): runs that need episode ends get them, and their evals are short.
+SHORT_EPISODES = '--env_kwargs={"max_episode_steps": 10}'
 
 
 def tiny_pretrain(dataset_root: Path, out: Path, model_type: str = "diffusion", steps: int = 30):
@@ -46,6 +72,33 @@ def tiny_base_dir(demo_dataset, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_flow_dir(demo_dataset, tmp_path_factory) -> Path:
     return tiny_pretrain(demo_dataset, tmp_path_factory.mktemp("bases") / "flow", model_type="flow")
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_base_dir, tmp_path_factory) -> SimpleNamespace:
+    """One finished tiny finetune run (DSRL-NA + dfexpense on the built-in task, 80 env steps, evals at 0, 40, 80,
+    episodes of 10 steps, the Rerun stream saved to the run's exploration.rrd), for the tests that read a run folder
+    (eval, Rerun, notebook, determinism). `.dir` is shared: copy it before changing anything in it. `.decisions`:
+    (env steps, Decision) of every fleet decision as the selector made it; `.stdout`: what the command printed."""
+    from lerobot_dfx.cli import main
+    from lerobot_dfx.rl.collector import FleetCollector
+
+    out = tmp_path_factory.mktemp("tiny_run") / "run"
+    args = tiny_args(tiny_base_dir, out, steps=80) + ["--eval_every=40", "--rerun.mode=save", "--rerun.every=1",
+                                                       SHORT_EPISODES]
+    decisions, decide = [], FleetCollector.decide
+
+    def recording_decide(self, agents):
+        steps = self.stats.env_steps
+        decision = decide(self, agents)
+        decisions.append((steps, decision))
+        return decision
+
+    printed = io.StringIO()
+    with pytest.MonkeyPatch.context() as patch, contextlib.redirect_stdout(printed):
+        patch.setattr(FleetCollector, "decide", recording_decide)
+        assert main(args) == 0
+    return SimpleNamespace(dir=out, args=args, decisions=decisions, stdout=printed.getvalue())
 
 
 @pytest.fixture()

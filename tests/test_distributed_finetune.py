@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from test_finetune import tiny_args
+from conftest import tiny_args
 
 REPO = Path(__file__).resolve().parents[1]
 

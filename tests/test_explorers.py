@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from test_finetune import tiny_args
+from conftest import tiny_args
 from torch import nn
 
 from lerobot_dfx.cli import main

@@ -145,11 +145,11 @@ def test_push_to_finetuned_is_the_library_entry(folder, monkeypatch):
 def test_finetune_push_to_hub_checks_the_token_before_training_and_pushes_the_run(tiny_base_dir, tmp_path,
                                                                                   monkeypatch, capsys):
     import huggingface_hub
+    from conftest import SHORT_EPISODES, tiny_args
     from huggingface_hub import HfApi
-    from test_finetune import tiny_args
 
     out = tmp_path / "run"
-    args = tiny_args(tiny_base_dir, out, steps=80) + ["--push_to_hub=true"]
+    args = tiny_args(tiny_base_dir, out, steps=16) + ["--eval_every=16", SHORT_EPISODES, "--push_to_hub=true"]
     assert main(args) == 2 and "--repo_id" in capsys.readouterr().err  # no repo id: refused up front
     monkeypatch.setattr(huggingface_hub, "get_token", lambda: None)
     assert main(args + ["--repo_id=me/dfx-run"]) == 2

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import matplotlib
-from test_finetune import tiny_args
+from conftest import tiny_args
 
 from lerobot_dfx.cli import main
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_finetune import tiny_args
+from conftest import tiny_args
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.errors import ConfigError

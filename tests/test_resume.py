@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_finetune import tiny_args
+from conftest import tiny_args
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
