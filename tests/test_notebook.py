@@ -1,15 +1,13 @@
 """notebooks/explore_run.ipynb runs top to bottom on a tiny run (its code cells exec'd in order in one namespace:
-nbclient/ipykernel are not in the venv) and degrades gracefully without Rerun's notebook viewer."""
+nbclient/ipykernel are not in the venv) and degrades gracefully without Rerun's notebook viewer; on the shared tiny run (conftest.tiny_run)."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import matplotlib
-from conftest import tiny_args
-
-from lerobot_dfx.cli import main
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "explore_run.ipynb"
 
@@ -25,17 +23,14 @@ def run_notebook(path: Path) -> dict:
     return namespace
 
 
-def test_notebook_executes_on_a_tiny_run(tiny_base_dir, tmp_path, monkeypatch, capsys):
+def test_notebook_executes_on_a_tiny_run(tiny_run, tmp_path, monkeypatch, capsys):
     matplotlib.use("Agg")
-    run = tmp_path / "run"
-    assert main(tiny_args(tiny_base_dir, run, steps=48) + ["--eval_every=24", "--rerun.mode=save",
-                                                            "--rerun.every=1"]) == 0
-    assert (run / "exploration.rrd").is_file()
+    run = tiny_run.dir  # the shared run: its Rerun recording is at the default <run>/exploration.rrd
     monkeypatch.setenv("DFX_RUN_DIR", str(run))
     monkeypatch.setenv("DFX_FIGURES", str(tmp_path / "fig"))
     monkeypatch.delenv("DFX_RRD", raising=False)
     ns = run_notebook(NOTEBOOK)
-    assert [r["env_steps"] for r in ns["rows"]] == [0, 24, 48]
+    assert [r["env_steps"] for r in ns["rows"]] == [0, 40, 80]
     assert ns["RRD"] == run / "exploration.rrd"
     assert "fleet/agent_0/candidates/0/e" in ns["scalars"]
     assert (tmp_path / "fig" / "learning_curves.png").stat().st_size > 10_000
@@ -48,12 +43,15 @@ def test_notebook_executes_on_a_tiny_run(tiny_base_dir, tmp_path, monkeypatch, c
         assert "notebook viewer is not available" in out and ns["viewer"] is None
 
 
-def test_notebook_without_a_recording(tiny_base_dir, tmp_path, monkeypatch, capsys):
+def test_notebook_without_a_recording(tiny_run, tmp_path, monkeypatch, capsys):
+    """The shared run's folder without its recording."""
     matplotlib.use("Agg")
     run = tmp_path / "run"
-    assert main(tiny_args(tiny_base_dir, run, steps=16) + ["--eval_every=16"]) == 0
+    shutil.copytree(tiny_run.dir, run, ignore=shutil.ignore_patterns("*.rrd"))
+    assert (run / "metrics.jsonl").is_file() and not (run / "exploration.rrd").exists()
     monkeypatch.setenv("DFX_RUN_DIR", str(run))
     monkeypatch.delenv("DFX_FIGURES", raising=False)
+    monkeypatch.delenv("DFX_RRD", raising=False)
     ns = run_notebook(NOTEBOOK)
     assert ns["scalars"] == {}
     assert "no recording at" in capsys.readouterr().out

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_args
+from conftest import SHORT_EPISODES, tiny_args
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.exploration.scoring import exploration_terms
-from lerobot_dfx.rl.collector import Decision, FleetCollector
+from lerobot_dfx.rl.collector import Decision
 from lerobot_dfx.viz.rerun_stream import TERMS, RerunConfig, RerunStream
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
@@ -39,22 +39,11 @@ def read_rrd(path) -> tuple[dict[str, dict[int, list]], set[str]]:
     return scalars, entities
 
 
-def test_finetune_saves_the_selector_scores(tiny_base_dir, tmp_path, monkeypatch):
-    decided = []  # (env_steps at the decision, Decision) as the selector made them
-    decide = FleetCollector.decide
-
-    def recording_decide(self, agents):
-        steps = self.stats.env_steps
-        decision = decide(self, agents)
-        decided.append((steps, decision))
-        return decision
-
-    monkeypatch.setattr(FleetCollector, "decide", recording_decide)
-    rrd = tmp_path / "x.rrd"
-    args = tiny_args(tiny_base_dir, tmp_path / "run", steps=80) + [
-        "--rerun.mode=save", f"--rerun.path={rrd}", "--rerun.every=1", '--env_kwargs={"max_episode_steps": 10}']
-    assert main(args) == 0
-    assert rrd.is_file() and not (tmp_path / "run" / "exploration.rrd").exists()
+def test_finetune_saves_the_selector_scores(tiny_run):
+    """The shared tiny run streamed every decision to its exploration.rrd (`--rerun.mode=save --rerun.every=1`)."""
+    decided = tiny_run.decisions  # (env_steps at the decision, Decision) as the selector made them
+    rrd = tiny_run.dir / "exploration.rrd"
+    assert rrd.is_file()
     scalars, entities = read_rrd(rrd)
 
     for n in range(4):
@@ -67,7 +56,7 @@ def test_finetune_saves_the_selector_scores(tiny_base_dir, tmp_path, monkeypatch
     for name in ("train/eval_success_rate", "train/q_action_loss", "episodes/return", "episodes/success"):
         assert name in scalars, name
     assert "episodes/log" in entities
-    assert sorted(scalars["train/eval_success_rate"]) == [0, 80]
+    assert sorted(scalars["train/eval_success_rate"]) == [0, 40, 80]
     assert len(scalars["episodes/return"]) >= 1
 
     assert len(decided) > 5
@@ -97,8 +86,8 @@ def test_mode_off_logs_nothing_and_never_imports_rerun(tiny_base_dir, tmp_path, 
     stream.log_episode_end(0, 0, True, 1.0)
     stream.close()
     out = tmp_path / "run"
-    assert main(tiny_args(tiny_base_dir, out, steps=16) + ["--eval_every=16"]) == 0
-    assert not list(out.glob("*.rrd"))
+    assert main(tiny_args(tiny_base_dir, out, steps=16) + ["--eval_every=16", SHORT_EPISODES]) == 0
+    assert (out / "summary.json").is_file() and not list(out.glob("*.rrd"))
 
 
 def fake_decision(n=2, m=3, seed=0) -> Decision:

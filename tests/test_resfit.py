@@ -1,5 +1,6 @@
 """ResFiT: the residual actor starts at the base, the base never changes, n-step rows are right for a fleet across
-episode ends and time limits, demo rows mix into batches, and `--algo resfit` runs every preset."""
+episode ends and time limits, demo rows mix into batches, and `--algo resfit` runs end to end (every preset: slow;
+each preset in ResFiT's collector: test_finetune.py)."""
 
 from __future__ import annotations
 
@@ -204,9 +205,13 @@ def resfit_args(base_dir, demos, out, preset, task="two_route", steps=96, extra=
     ]
 
 
-@pytest.mark.parametrize("preset", ["vanilla", "maxq", "maxq_bcsr", "dfexpense", "dfexpense_isolated",
-                                    "dfexpense_nobcsr", "dfexpense_mean", "dfexpense_sample"])
+@pytest.mark.parametrize("preset", [p if p == "dfexpense" else pytest.param(p, marks=pytest.mark.slow) for p in
+                                    ("vanilla", "maxq", "maxq_bcsr", "dfexpense", "dfexpense_isolated",
+                                     "dfexpense_nobcsr", "dfexpense_mean", "dfexpense_sample")])
 def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, tiny_base_dir, demo_dataset, tmp_path):
+    """ResFiT's whole run (with demo rows) and eval of its folder. Only dfexpense in the default run; the other
+    presets are slow: test_finetune.py::test_every_preset_drives_the_fleet_collector[resfit-*] tests each of them
+    as ResFiT's collector configuration."""
     from lerobot_dfx.cli import main
 
     out = tmp_path / "run"
