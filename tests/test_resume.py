@@ -3,75 +3,98 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
-from conftest import tiny_args
+from conftest import SHORT_EPISODES, tiny_args
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
 
-REPO = Path(__file__).resolve().parents[1]
+STEPS, EVAL_EVERY, CHECKPOINT_EVERY, CRASH_AFTER = 160, 40, 80, 120
 
 
-def resumable_args(base_dir, out, steps=800):
-    return tiny_args(base_dir, out, steps=steps) + ["--eval_every=200", "--checkpoint_every=200"]
+def resumable_args(base_dir, out, steps=STEPS):
+    return tiny_args(base_dir, out, steps=steps) + [f"--eval_every={EVAL_EVERY}", f"--checkpoint_every={CHECKPOINT_EVERY}",
+                                                    SHORT_EPISODES]
 
 
-def wait_for_checkpoint(out: Path, proc: subprocess.Popen, timeout: float = 240.0) -> None:
-    deadline = time.time() + timeout
-    while not (out / "checkpoints" / "latest.json").is_file():
-        assert proc.poll() is None, f"the run ended (exit {proc.returncode}) before its first checkpoint"
-        assert time.time() < deadline, "no checkpoint within the timeout"
-        time.sleep(0.02)
+def metrics_steps(out: Path) -> list[int]:
+    path = out / "metrics.jsonl"
+    lines = path.read_text().splitlines() if path.is_file() else []
+    return [json.loads(line)["env_steps"] for line in lines if line.endswith("}")]  # a row being written: not yet
 
 
+def _finetune_then_hang(args: list[str]) -> None:
+    """The run, stopped for good once it has written its metrics row at CRASH_AFTER env steps: past its checkpoint
+    at CHECKPOINT_EVERY, before the next one, so the SIGKILL always lands at the same point of the run."""
+    from lerobot_dfx.commands import finetune
+
+    write = finetune.MetricsLog.write
+
+    def write_then_hang(self, row):
+        write(self, row)
+        if row["env_steps"] == CRASH_AFTER:
+            time.sleep(600)
+
+    finetune.MetricsLog.write = write_then_hang
+    sys.exit(main(args))
+
+
+# The run is a forked child of this process: a whole process, killed by SIGKILL like any other, that starts from this
+# one's imports and tiny base. The other threads here (tqdm's monitor, allocator and BLAS pools) hold no lock the
+# child's run needs.
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
 def test_sigkill_mid_run_then_resume_keeps_every_checkpointed_transition(tiny_base_dir, tmp_path):
     out = tmp_path / "run"
     args = resumable_args(tiny_base_dir, out)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "lerobot_dfx", *args], cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = multiprocessing.get_context("fork").Process(target=_finetune_then_hang, args=(args,), daemon=True)
+    proc.start()
     try:
-        wait_for_checkpoint(out, proc)
-        time.sleep(0.3)  # let it run past the checkpoint: the work after it is what the crash loses
+        deadline = time.time() + 240
+        while CRASH_AFTER not in metrics_steps(out):
+            assert proc.is_alive(), f"the run ended (exit {proc.exitcode}) before {CRASH_AFTER} env steps"
+            assert time.time() < deadline, f"no metrics row at {CRASH_AFTER} env steps within the timeout"
+            time.sleep(0.02)
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join()
+    assert proc.exitcode == -signal.SIGKILL
     assert not (out / "summary.json").exists()
     step, saved = load_latest_checkpoint(out)
-    assert 200 <= step < 800
+    assert step == CHECKPOINT_EVERY and [r["env_steps"] for r in saved["metrics_rows"]] == [0, 40, 80]
+    assert metrics_steps(out) == [0, 40, 80, 120]  # the row at 120 is lost with the crash: the resumed run makes it again
 
     assert main([*args, "--resume=true"]) == 0
 
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["resumed_from"] == step and summary["env_steps"] == 800
+    assert summary["resumed_from"] == step and summary["env_steps"] == STEPS
     final_step, final = load_latest_checkpoint(out)  # the run's last checkpoint, at its end
-    assert final_step == 800
+    assert final_step == STEPS
     n = saved["buffer"]["reward"].shape[0]
     for key, rows in saved["buffer"].items():  # every transition up to the checkpoint is in the buffer, in place
         if key != "ptr":
             assert torch.equal(final["buffer"][key][:n], rows), key
     assert final["buffer"]["reward"].shape[0] > n
     # Counters continue from the checkpoint rather than restarting.
-    assert final["stats"]["env_steps"] == 800 and final["stats"]["decisions"] > saved["stats"]["decisions"]
+    assert final["stats"]["env_steps"] == STEPS and final["stats"]["decisions"] > saved["stats"]["decisions"]
     assert final["loop"]["updates"] > saved["loop"]["updates"] == saved["metrics_rows"][-1]["updates"]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["env_steps"] for r in rows] == list(range(0, 801, 200))  # each eval once, none lost or repeated
+    assert [r["env_steps"] for r in rows] == list(range(0, STEPS + 1, EVAL_EVERY))  # each eval once, none lost or repeated
     assert rows[: len(saved["metrics_rows"])] == saved["metrics_rows"]
     assert all(f.suffix in (".json", ".safetensors") for f in (out / "checkpoints").rglob("*") if f.is_file())
 
 
 def test_resume_checks_the_config_and_starts_fresh_without_a_checkpoint(tiny_base_dir, tmp_path, capsys):
     out = tmp_path / "run"
-    args = tiny_args(tiny_base_dir, out) + ["--checkpoint_every=80"]
+    short = ["--eval_every=24", "--checkpoint_every=24", SHORT_EPISODES]
+    args = tiny_args(tiny_base_dir, out, steps=48) + short
     assert main([*args, "--resume=true"]) == 0  # nothing to resume: a fresh run
     assert json.loads((out / "summary.json").read_text())["resumed_from"] is None
     assert main([*args, "--resume=true", "--agent.lr=0.5"]) == 2
@@ -79,17 +102,18 @@ def test_resume_checks_the_config_and_starts_fresh_without_a_checkpoint(tiny_bas
     assert main([*args, "--resume=true", "--overwrite=true"]) == 2
     assert "pass one" in capsys.readouterr().err
     # A finished run continues to a larger budget.
-    assert main([*tiny_args(tiny_base_dir, out, steps=240), "--checkpoint_every=80", "--resume=true"]) == 0
+    assert main([*tiny_args(tiny_base_dir, out, steps=72), *short, "--resume=true"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["resumed_from"] == 160 and summary["env_steps"] == 240
+    assert summary["resumed_from"] == 48 and summary["env_steps"] == 72
 
 
 @pytest.mark.parametrize("preset", ["e3b_state"])
 def test_resume_restores_an_explorers_models(tiny_base_dir, tmp_path, preset):
     out = tmp_path / "run"
-    args = tiny_args(tiny_base_dir, out, preset=preset) + ["--checkpoint_every=80", "--explorer.batch_size=8",
-                                                          "--explorer.hidden=16"]
-    assert main(args) == 0
+    extra = ["--eval_every=48", "--checkpoint_every=48", SHORT_EPISODES, "--explorer.batch_size=8",
+             "--explorer.hidden=16"]
+    assert main(tiny_args(tiny_base_dir, out, preset=preset, steps=48) + extra) == 0
     _, state = load_latest_checkpoint(out)
     assert state["explorer"]["memory"]["size"] > 0 and "optim" in state["explorer"]["optimizers"]
-    assert main([*tiny_args(tiny_base_dir, out, preset=preset, steps=240), *args[-3:], "--resume=true"]) == 0
+    assert main([*tiny_args(tiny_base_dir, out, preset=preset, steps=96), *extra, "--resume=true"]) == 0
+    assert json.loads((out / "summary.json").read_text())["resumed_from"] == 48
