@@ -12,7 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from conftest import tiny_args
+import pytest
+from conftest import SHORT_EPISODES, tiny_args
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,12 +24,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def torchrun(args: list[str], max_restarts: int = 0) -> subprocess.Popen:
+def torchrun(args: list[str], max_restarts: int = 0, stop_rank: int | None = None) -> subprocess.Popen:
+    """`torchrun --nproc-per-node=2 -m lerobot_dfx <args>`; stop_rank: that shard stops after its first checkpoint
+    (in the first attempt only, see torchrun_worker.py) until it is killed."""
     # c10d rendezvous: each restart is a new rendezvous round (the static one keeps a dead shard's address).
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node=2", "--rdzv-backend=c10d",
            f"--rdzv-endpoint=127.0.0.1:{free_port()}", f"--max-restarts={max_restarts}", "--monitor-interval=0.5",
-           "-m", "lerobot_dfx", *args]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+           "-m", "lerobot_dfx" if stop_rank is None else "torchrun_worker", *args]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": f"{REPO}{os.pathsep}{REPO / 'tests'}",
+           "DFX_TEST_STOP_RANK": "" if stop_rank is None else str(stop_rank)}
     return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -72,25 +76,37 @@ def kill_shard_after_checkpoint(launcher, out: Path, rank: int, timeout: float =
     os.kill(pid, signal.SIGKILL)
 
 
-def test_two_shard_fleet_finetunes_to_the_end(tiny_base_dir, tmp_path):
-    out = tmp_path / "run"
-    launcher = torchrun(tiny_args(tiny_base_dir, out, steps=160))
-    log = finish(launcher, 400)
-    assert launcher.returncode == 0, log[-3000:]
+def check_finished_fleet_run(out: Path, steps: list[int]) -> dict:
+    """What a 2-shard run leaves when it ended: the fleet's summary and metrics, each shard's checkpoint, the policy."""
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["world_size"] == 2 and summary["env_steps"] == 160 and summary["updates"] > 0
+    assert summary["world_size"] == 2 and summary["env_steps"] == steps[-1] and summary["updates"] > 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["env_steps"] for r in rows] == [0, 80, 160]  # the whole fleet's env steps (2 shards x 4 agents)
+    assert [r["env_steps"] for r in rows] == steps  # the whole fleet's env steps (2 shards x 4 agents)
     assert json.loads((out / "run_config.json").read_text())["world_size"] == 2
     for rank in (0, 1):  # each shard checkpoints its own buffer; rank 0 alone writes the policy
         assert (out / "shards" / f"rank{rank}" / "checkpoints" / "latest.json").is_file()
     assert (out / "model.safetensors").is_file()
+    return summary
+
+
+@pytest.mark.slow
+def test_two_shard_fleet_finetunes_to_the_end(tiny_base_dir, tmp_path):
+    """Slow: test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it checks the same end of a 2-shard run
+    (check_finished_fleet_run) after its restart, in the default run."""
+    out = tmp_path / "run"
+    launcher = torchrun(tiny_args(tiny_base_dir, out, steps=160))
+    log = finish(launcher, 400)
+    assert launcher.returncode == 0, log[-3000:]
+    assert check_finished_fleet_run(out, [0, 80, 160])["resumed_from"] is None
 
 
 def test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it(tiny_base_dir, tmp_path):
+    """One launch: rank 1 stops after its checkpoint at 40 env steps and is killed; rank 0 says why it stopped;
+    torchrun restarts both shards, which resume from 40 and finish the run as a 2-shard fleet."""
     out = tmp_path / "restarts"
-    args = tiny_args(tiny_base_dir, out, steps=1200) + ["--eval_every=400", "--checkpoint_every=400", "--resume=true"]
-    launcher = torchrun(args, max_restarts=1)
+    args = tiny_args(tiny_base_dir, out, steps=80) + ["--eval_every=40", "--checkpoint_every=40", SHORT_EPISODES,
+                                                       "--resume=true"]
+    launcher = torchrun(args, max_restarts=1, stop_rank=1)
     kill_shard_after_checkpoint(launcher, out, rank=1)
     log = finish(launcher, 400)
     # The surviving shard said why it stopped and how to continue; torchrun then restarted both shards, which
@@ -98,7 +114,4 @@ def test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it(tiny_base_di
     assert ("rank 0 of 2 lost the fleet" in log or "rank 0 of 2 was stopped by its launcher" in log) and \
         "--resume=true" in log, "\n".join(line for line in log.splitlines() if "rank" in line.lower())[-4000:]
     assert launcher.returncode == 0, log[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["resumed_from"] is not None and summary["env_steps"] == 1200
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["env_steps"] for r in rows] == [0, 400, 800, 1200]
+    assert check_finished_fleet_run(out, [0, 40, 80])["resumed_from"] == 40
