@@ -68,22 +68,24 @@ def test_report_tables_and_curves_from_synthetic_runs(tmp_path):
 def test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones(tiny_base_dir, tmp_path, capsys):
     spec = {"name": "tiny", "output_dir": str(tmp_path / "sweep"),
             "tasks": {"two_route": {"base.path": str(tiny_base_dir)}}, "presets": ["dfexpense"],
-            "seeds": [0], "common": {"total_env_steps": 48, "eval_every": 24, "eval_episodes": 2, "eval_n_envs": 2,
-                                     "learning_starts": 8, "agent": {"hidden": 16, "layers": 2, "ensemble_size": 3,
-                                                                     "batch_size": 8, "noise_critic_steps": 1}},
+            "seeds": [0], "common": {"total_env_steps": 16, "eval_every": 16, "eval_episodes": 2, "eval_n_envs": 2,
+                                     "learning_starts": 8, "env_kwargs": {"max_episode_steps": 10},
+                                     "agent": {"hidden": 16, "layers": 2, "ensemble_size": 3, "batch_size": 8,
+                                               "noise_critic_steps": 1}},
             "variants": {"": {}, "k2": {"agent.ensemble_size": 2}}}
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(spec))
     runs = expand(load_experiment(path))
     assert [r.name for r in runs] == ["two_route/dfexpense/s0", "two_route/dfexpense_k2/s0"]
     assert "--agent.ensemble_size=2" in runs[-1].args and "--agent.hidden=16" in runs[-1].args
+    assert '--env_kwargs={"max_episode_steps":10}' in runs[0].args
     assert main(["sweep", f"--experiment={path}", "--jobs=2"]) == 0
     assert all((r.folder / "summary.json").is_file() and (r.folder / "sweep_run.json").is_file() for r in runs)
     stamp = (runs[0].folder / "summary.json").stat().st_mtime
     summary = sweep(SweepConfig(experiment=str(path), jobs=2))  # resumable: nothing left to run
     assert summary["ran"] == 0 and (runs[0].folder / "summary.json").stat().st_mtime == stamp
 
-    spec["common"]["total_env_steps"] = 72
+    spec["common"]["total_env_steps"] = 24
     path.write_text(yaml.safe_dump(spec))
     with pytest.raises(ConfigError, match="other arguments"):
         sweep(SweepConfig(experiment=str(path)))
