@@ -29,6 +29,10 @@ def presets() -> dict:
     return {name: FinetuneConfig(preset=name).resolved_exploration() for name in PRESETS}
 
 
+# Replay rows of a tiny run (the default buffer, 1M rows, takes seconds to allocate for a robosuite task).
+TINY_BUFFER = 4000
+
+
 def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):
     """`lerobot-dfx finetune` arguments for a tiny DSRL-NA run on the built-in task (4 agents, tiny networks)."""
     return [
@@ -36,6 +40,7 @@ def tiny_args(base_dir, out, preset="dfexpense", steps=160, seed=0):
         f"--total_env_steps={steps}", "--eval_every=80", "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=4",
         "--learning_starts=8", "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3",
         "--agent.batch_size=8", "--agent.noise_critic_steps=1", "--agent.gradient_steps=1",
+        f"--buffer_capacity={TINY_BUFFER}",
     ]
 
 

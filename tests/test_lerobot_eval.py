@@ -44,7 +44,7 @@ def test_lerobot_eval_runs_a_finetuned_pusht_policy(algo, tmp_path):
                                                       "num_inference_steps": 2}, dims)
     out_dir = tmp_path / "eval"
     cmd = [str(LEROBOT_EVAL), f"--policy.path={folder}", "--policy.device=cpu", "--env.type=pusht",
-           "--env.observation_height=96", "--env.observation_width=96", "--env.episode_length=12",
+           "--env.observation_height=96", "--env.observation_width=96", "--env.episode_length=8",
            "--eval.n_episodes=1", "--eval.batch_size=1", "--seed=0", f"--output_dir={out_dir}"]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=540, env=env, cwd=tmp_path)

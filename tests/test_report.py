@@ -70,6 +70,7 @@ def test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones(tiny
             "tasks": {"two_route": {"base.path": str(tiny_base_dir)}}, "presets": ["dfexpense"],
             "seeds": [0], "common": {"total_env_steps": 16, "eval_every": 16, "eval_episodes": 2, "eval_n_envs": 2,
                                      "learning_starts": 8, "env_kwargs": {"max_episode_steps": 10},
+                                     "buffer_capacity": 1000,
                                      "agent": {"hidden": 16, "layers": 2, "ensemble_size": 3, "batch_size": 8,
                                                "noise_critic_steps": 1}},
             "variants": {"": {}, "k2": {"agent.ensemble_size": 2}}}

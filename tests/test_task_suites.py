@@ -9,7 +9,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import untrained_base
+from conftest import TINY_BUFFER, untrained_base
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.envs import TASKS, make_env, make_vector_env
@@ -156,24 +156,33 @@ def bases(tmp_path_factory):
     return get
 
 
+# Smoke runs, as short as still runs every part: episodes of 8 steps (2 chunks; hopper's random falls end sooner),
+# 48 env steps of 2 agents (a few updates after learning_starts; robosuite's in AsyncVectorEnv subprocesses),
+# evals of 2 episodes in one env (in process).
+SMOKE_STEPS = 48
+
+
+def smoke_env_kwargs(task: str) -> str:
+    if TASKS[task].family == "lerobot":
+        return '{"episode_length": 8}'
+    return '{"max_episode_steps": 8}' if TASKS[task].family in ("robomimic", "bimanual") else "{}"
+
+
 @pytest.mark.parametrize(
     "task", [t if t in SMOKE_FAST else pytest.param(t, marks=pytest.mark.slow) for t in ALL_TASKS if t != "two_route"]
 )
 def test_every_task_runs_through_finetune_and_eval(task, bases, tmp_path):
-    base, out = bases(task), tmp_path / "run"
-    short = {"pusht": '{"episode_length": 40}', "pusht_keypoints": '{"episode_length": 40}'}.get(
-        task, '{"max_episode_steps": 40}' if TASKS[task].family in ("robomimic", "bimanual") else "{}")
-    steps = 160 if TASKS[task].family in ("robomimic", "bimanual", "lerobot") else 400
+    base, out, short = bases(task), tmp_path / "run", smoke_env_kwargs(task)
     assert main([
-        "finetune", f"--base.path={base}", f"--task={task}", f"--output_dir={out}", f"--total_env_steps={steps}",
-        f"--eval_every={steps}", "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8",
-        "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3", "--agent.batch_size=8",
-        "--agent.noise_critic_steps=1", f"--env_kwargs={short}",
+        "finetune", f"--base.path={base}", f"--task={task}", f"--output_dir={out}", f"--total_env_steps={SMOKE_STEPS}",
+        f"--eval_every={SMOKE_STEPS}", "--eval_episodes=2", "--eval_n_envs=1", "--n_envs=2", "--learning_starts=4",
+        "--agent.hidden=16", "--agent.layers=2", "--agent.ensemble_size=3", "--agent.batch_size=4",
+        "--agent.noise_critic_steps=1", f"--env_kwargs={short}", f"--buffer_capacity={TINY_BUFFER}",
     ]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["env_steps"] >= steps and summary["updates"] > 0
+    assert summary["env_steps"] >= SMOKE_STEPS and summary["updates"] > 0
     assert summary["metric"] == TASKS[task].metric
-    assert main(["eval", f"--policy.path={out}", f"--task={task}", "--episodes=2", "--n_envs=2",
+    assert main(["eval", f"--policy.path={out}", f"--task={task}", "--episodes=2", "--n_envs=1",
                  f"--env_kwargs={short}", f"--output={tmp_path / 'eval.json'}"]) == 0
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["episodes"] == 2 and report["env_faults"] == 0
@@ -183,13 +192,16 @@ def test_every_task_runs_through_finetune_and_eval(task, bases, tmp_path):
                                     ("vanilla", "maxq", "maxq_bcsr", "dfexpense", "dfexpense_isolated",
                                      "dfexpense_nobcsr", "dfexpense_mean", "dfexpense_sample")])
 def test_resfit_runs_every_preset_on_a_robosuite_task(preset, bases, tmp_path):
+    """ResFiT on robomimic_lift without demos; the presets other than dfexpense are slow (each is tested as ResFiT's
+    collector configuration in test_finetune.py::test_every_preset_drives_the_fleet_collector)."""
     out = tmp_path / "run"
     assert main([
         "finetune", "--algo=resfit", f"--base.path={bases('robomimic_lift')}", "--task=robomimic_lift",
-        f"--preset={preset}", f"--output_dir={out}", "--total_env_steps=120", "--eval_every=120", "--eval_episodes=2",
-        "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", "--resfit.hidden=16", "--resfit.layers=2",
-        "--resfit.ensemble_size=3", "--resfit.batch_size=8", "--resfit.critic_warmup_steps=2",
-        "--resfit.offline_fraction=0", '--env_kwargs={"max_episode_steps": 40}',
+        f"--preset={preset}", f"--output_dir={out}", f"--total_env_steps={SMOKE_STEPS}", f"--eval_every={SMOKE_STEPS}",
+        "--eval_episodes=2", "--eval_n_envs=1", "--n_envs=2", "--learning_starts=4", "--resfit.hidden=16",
+        "--resfit.layers=2", "--resfit.ensemble_size=3", "--resfit.batch_size=4", "--resfit.critic_warmup_steps=2",
+        "--resfit.offline_fraction=0", f"--env_kwargs={smoke_env_kwargs('robomimic_lift')}",
+        f"--buffer_capacity={TINY_BUFFER}",
     ]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algo"] == "resfit" and summary["updates"] > 0
