@@ -3,14 +3,30 @@ finished finetune run; the tiny finetune arguments and the presets as exploratio
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import io
 import os
+import shutil
+import sys
+import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-import torch
+
+# The subprocess tests (torchrun's shards, the sweep's runs, lerobot-eval) each start a Python that imports torch and
+# LeRobot again. Where bytecode caching is off (PYTHONDONTWRITEBYTECODE=1, as in some sandboxes), each of them would
+# compile all those sources anew: ~10 s of CPU per process on 2 cores. As on a machine with caching on (CI), this
+# run's compiled modules are kept and reused, here in a folder of its own that is removed at the end.
+if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCACHEPREFIX"):
+    _PYCACHE = tempfile.mkdtemp(prefix="lerobot_dfx_tests_pycache_")
+    atexit.register(shutil.rmtree, _PYCACHE, ignore_errors=True)
+    os.environ["PYTHONPYCACHEPREFIX"] = sys.pycache_prefix = _PYCACHE
+    del os.environ["PYTHONDONTWRITEBYTECODE"]
+    sys.dont_write_bytecode = False
+
+import torch  # noqa: E402
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tests never reach a hub
 # Offscreen MuJoCo rendering without a display (scripts/setup.sh installs libosmesa6).

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_args
+from conftest import SHORT_EPISODES, tiny_args
 from torch import nn
 
 from lerobot_dfx.cli import main
@@ -181,7 +181,8 @@ def test_frozen_encoders_load_from_local_files(tmp_path):
 @pytest.mark.parametrize("preset", ["e3b_state", "plan2explore"])
 def test_finetune_with_a_baseline_runs_and_logs_its_model_losses(tiny_base_dir, tmp_path, preset):
     out = tmp_path / preset
-    args = tiny_args(tiny_base_dir, out, preset=preset) + ["--explorer.hidden=16", "--explorer.batch_size=8"]
+    args = tiny_args(tiny_base_dir, out, preset=preset, steps=64) + [
+        "--eval_every=64", SHORT_EPISODES, "--explorer.hidden=16", "--explorer.batch_size=8"]
     assert main(args) == 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     key = "e3b_dynamics_loss" if preset == "e3b_state" else "p2e_dynamics_loss"
@@ -191,9 +192,9 @@ def test_finetune_with_a_baseline_runs_and_logs_its_model_losses(tiny_base_dir, 
 
 def test_finetune_e3b_image_with_a_local_encoder_on_camera_frames(tiny_base_dir, tmp_path):
     out = tmp_path / "e3b_image"
-    args = tiny_args(tiny_base_dir, out, preset="e3b_image", steps=80) + [
-        "--explorer.encoder=test_explorers:tiny_conv_encoder", "--explorer.image_size=16",
-        "--explorer.batch_size=8", '--env_kwargs={"cameras": ["top"], "camera_size": 32}', "--eval_every=80"]
+    args = tiny_args(tiny_base_dir, out, preset="e3b_image", steps=48) + [
+        "--explorer.encoder=test_explorers:tiny_conv_encoder", "--explorer.image_size=16", "--explorer.batch_size=8",
+        '--env_kwargs={"cameras": ["top"], "camera_size": 32, "max_episode_steps": 10}', "--eval_every=48"]
     assert main(args) == 0
     assert np.isfinite(json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])["e3b_dynamics_loss"])
 

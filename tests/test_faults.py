@@ -87,7 +87,7 @@ def test_finetune_and_eval_count_faults_and_run_to_the_end(tiny_base_dir, tmp_pa
     TASKS[flaky_task] = TaskSpec(flaky_task, lambda render_mode=None, **kw: FlakyTwoRoute(mode=mode, fail_at=10),
                                  20, "test", "faults")
     cfg = FinetuneConfig(task=flaky_task, total_env_steps=96, eval_every=96, eval_episodes=2, eval_n_envs=2,
-                         n_envs=2, learning_starts=4, output_dir=str(tmp_path / "run"))
+                         n_envs=2, learning_starts=4, buffer_capacity=1000, output_dir=str(tmp_path / "run"))
     cfg.base.path = str(tiny_base_dir)
     cfg.agent.hidden, cfg.agent.ensemble_size, cfg.agent.batch_size = 16, 2, 4
     summary = finetune(cfg, progress=False)

@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from conftest import random_history, untrained_base
+from conftest import random_history
 from safetensors.torch import load_file, save_file
 
 from lerobot_dfx.agents.dsrl import DSRLConfig
@@ -27,9 +27,9 @@ ALGOS = {"dsrl": DSRLConfig(hidden=16, layers=2, ensemble_size=2),
          "resfit": ResFiTConfig(hidden=16, layers=2, ensemble_size=2)}
 
 
-@pytest.fixture(scope="module")
-def base_dir(tmp_path_factory):
-    return untrained_base("two_route", tmp_path_factory.mktemp("bases") / "two_route", stats_steps=24)
+@pytest.fixture()
+def base_dir(tiny_base_dir):
+    return tiny_base_dir  # the session's tiny base (read only here: the policies copy it into their folders)
 
 
 def trained_agent(base, algo, seed=0):
