@@ -1,4 +1,5 @@
-"""`lerobot-dfx push` / `lerobot_dfx.hub.push`, tested at the huggingface_hub boundary (no network)."""
+"""`lerobot-dfx push` / `lerobot_dfx.hub.push`, tested at the huggingface_hub boundary (no network), on made-up folders
+and on the shared tiny run (conftest.tiny_run)."""
 
 from __future__ import annotations
 
@@ -165,3 +166,13 @@ def test_finetune_push_to_hub_checks_the_token_before_training_and_pushes_the_ru
     assert upload[0] == "upload_folder" and {"config.json", "model.safetensors", "README.md"} <= set(upload[2]["sent"])
     assert SECRET not in capsys.readouterr().out and all(SECRET not in p.read_text(errors="ignore")
                                                         for p in out.rglob("*.json"))
+
+
+def test_a_real_run_folder_uploads_the_policy_and_keeps_its_resume_state_local(tiny_run):
+    """On the shared tiny run: what `push` would send of a folder `finetune` wrote."""
+    assert (tiny_run.dir / "checkpoints" / "latest.json").is_file() and (tiny_run.dir / "exploration.rrd").is_file()
+    sent = files_to_upload(tiny_run.dir)
+    for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "base/config.json",
+                 "base/model.safetensors", "README.md", "learning_curve.png", "metrics.jsonl", "summary.json"):
+        assert name in sent, name
+    assert not [f for f in sent if f.startswith("checkpoints/") or f.endswith(".rrd")]
