@@ -1,6 +1,6 @@
 """The task suites behind one gymnasium contract: RoboMimic and two-arm robosuite tasks, gymnasium locomotion and
 LeRobot's own envs. Each gives LeRobot feature names, reproducible seeded resets and `info["is_success"]`, and runs
-through `lerobot-dfx finetune` and `eval` (smoke runs of a few hundred env steps with a tiny untrained base)."""
+through `lerobot-dfx finetune` and `eval` (smoke runs of 48 env steps with a tiny untrained base)."""
 
 from __future__ import annotations
 
