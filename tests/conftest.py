@@ -38,12 +38,11 @@ TINY_MODEL = dict(down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=8)
 
 
 def presets() -> dict:
-    """Every exploration preset by name -> the ExplorationConfig the finetune command resolves it to (the one place
-    the tests name that API: rename it here)."""
-    from lerobot_dfx.commands.finetune import FinetuneConfig
-    from lerobot_dfx.exploration.config import methods
+    """Every exploration method by name -> its registered ExplorationConfig (what `--exploration.type=<name>`, or
+    the alias `--preset=<name>`, gives the finetune command)."""
+    from lerobot_dfx.exploration.config import make_exploration, methods
 
-    return {name: FinetuneConfig(preset=name).exploration for name in methods()}
+    return {name: make_exploration(name) for name in methods()}
 
 
 # Replay rows of a tiny run (the default buffer, 1M rows, takes seconds to allocate for a robosuite task).

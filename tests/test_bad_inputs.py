@@ -45,7 +45,8 @@ def run_dir(base_dir, tmp_path_factory) -> Path:
 
 
 def finetune_args(base_dir, out, *extra) -> list[str]:
-    return ["finetune", f"--base.path={base_dir}", f"--output_dir={out}", *TINY, *extra]
+    tiny = TINY if "--algorithm.type=resfit" not in extra else [a for a in TINY if "noise_critic_steps" not in a]
+    return ["finetune", f"--base.path={base_dir}", f"--output_dir={out}", *tiny, *extra]
 
 
 def expect_error(rc: int, err: str, command: str, *patterns: str) -> str:
@@ -96,16 +97,20 @@ def vec(n: int, dtype: str = "float32") -> dict:
 
 # ---- 1. config values --------------------------------------------------------------------------------------------
 FINETUNE_CONFIG_CASES = [
-    ("unknown_preset", ["--preset=greedy"], ["unknown preset 'greedy'", "choose one of vanilla, .*dfexpense"]),
-    ("n_envs_zero", ["--n_envs=0"], [r"n_envs must be >= 1, got 0"]),
-    ("p_greater_than_m", ["--exploration.m=3", "--exploration.p=4"], [r"BC-SR candidates p must be in \[0, M=3\]",
-                                                                       "got p=4"]),
+    ("unknown_preset", ["--preset=greedy"], ["^--preset='greedy': must be one of 'dfexpense', 'vanilla', .*'plan2explore'$"]),
+    ("n_envs_zero", ["--n_envs=0"], [r"^--n_envs=0: must be an integer >= 1$"]),
+    ("p_greater_than_m", ["--exploration.m=3", "--exploration.p=4"],
+     [r"^--exploration\.p=4: must be an integer in \[0, m=3\] \(the BC-SR candidates are among the M\)$"]),
     ("alpha_on_a_k1_ensemble", ["--exploration.alpha=0.5", "--algorithm.ensemble_size=1"],
-     ["preset 'dfexpense' scores candidates with the ensemble", "agent.ensemble_size must be >= 2"]),
-    ("unknown_algo", ["--algo=ppo"], ["unknown algo 'ppo'", "dsrl, resfit"]),
-    ("bad_exploration_value", ["--exploration.value=max"], [r"exploration.value must be one of \('min', 'mean'\)",
-                                                             "got 'max'"]),
-    ("negative_gradient_steps", ["--algorithm.gradient_steps=-1"], ["agent.gradient_steps", "must be >= 0"]),
+     [r"^--algorithm\.ensemble_size=1: must be >= 2: exploration 'dfexpense' scores candidates with the ensemble$"]),
+    ("unknown_algo", ["--algorithm.type=ppo"], ["^--algorithm.type: invalid choice: 'ppo'", "'dsrl', 'resfit'"]),
+    ("unknown_exploration_type", ["--exploration.type=greedy"],
+     ["^--exploration.type: invalid choice: 'greedy'", "'dfexpense', 'vanilla', 'maxq'"]),
+    ("bad_exploration_value", ["--exploration.value=max"], [r"^--exploration\.value='max': must be one of 'min', 'mean'$"]),
+    ("negative_gradient_steps", ["--algorithm.gradient_steps=-1"], [r"^--algorithm\.gradient_steps=-1: must be an integer >= 0$"]),
+    ("preset_and_other_exploration", ["--preset=maxq", "--exploration.alpha=0.3"],
+     ["--preset=maxq and --exploration .* name different methods: pass --exploration.type=maxq"]),
+    ("bad_eval_modes", ["--eval_modes=[greedy]"], ["^--eval_modes=\\['greedy'\\]: must be a non-empty list of distinct"]),
     ("push_to_hub_without_repo_id", ["--push_to_hub=true"], ["--push_to_hub=true needs --repo_id=<user or org>/<name>"]),
     ("bad_rerun_mode", ["--rerun.mode=bogus"], ["rerun.mode must be one of off, spawn, connect, save", "'bogus'"]),
 ]
@@ -158,14 +163,15 @@ def test_unknown_command(capsys):
     assert "commands:" in err and "  finetune " in err  # the usage lists the real ones
 
 
-@pytest.mark.parametrize("arg", ["--nonsense=1", "--algorithm.hiden=16"], ids=["top_level", "nested_typo"])
-def test_unknown_field(arg, base_dir, tmp_path, capsys):
-    # draccus is argparse underneath: the usage block, then the one-line error, then SystemExit(2).
-    with pytest.raises(SystemExit) as exit_:
-        main(finetune_args(base_dir, tmp_path / "run", arg))
-    assert exit_.value.code == 2
+@pytest.mark.parametrize("arg, message", [
+    ("--nonsense=1", "unrecognized arguments: --nonsense=1"),
+    ("--algorithm.hiden=16", "unrecognized arguments: --algorithm.hiden=16"),
+], ids=["top_level", "nested_typo"])
+def test_unknown_field(arg, message, base_dir, tmp_path, capsys):
+    # argparse's and draccus's own errors come out as one line too (no usage dump), exit 2.
+    assert main(finetune_args(base_dir, tmp_path / "run", arg)) == 2
     err = capsys.readouterr().err
-    assert err.strip().splitlines()[-1] == f"lerobot-dfx finetune: error: unrecognized arguments: {arg}"
+    assert err.strip().splitlines() == [f"lerobot-dfx finetune: error: {message}"]
     assert not (tmp_path / "run").exists()
 
 
@@ -368,38 +374,38 @@ def test_overwrite_with_a_bad_base_keeps_the_old_run(run_dir, tmp_path, capsys):
 # `--<field path>=<value>: must be <what is allowed>` (a few older messages keep their wording, see the docs).
 FI = "finetune"
 FIELD_CASES = [
-    # ResFiTConfig (--resfit.*; checked whatever --algo is)
-    ("resfit_zero_hidden", FI, ["--algorithm.hidden=0"], [r"^--resfit\.hidden=0: must be an integer >= 1$"]),
-    ("resfit_negative_layers", FI, ["--algorithm.layers=-1"], [r"^--resfit\.layers=-1: must be an integer >= 0$"]),
-    ("resfit_unknown_activation", FI, ["--algorithm.activation=gelu"],
-     [r"^--resfit\.activation='gelu': must be one of 'tanh', 'relu', 'mish'$"]),
-    ("resfit_zero_ensemble", FI, ["--algorithm.ensemble_size=0"], [r"^--resfit\.ensemble_size=0: must be an integer >= 1$"]),
-    ("resfit_zero_action_scale", FI, ["--algorithm.action_scale=0"],
-     [r"^--resfit\.action_scale=0\.0: must be a finite number > 0$"]),
-    ("resfit_negative_exploration_std", FI, ["--algorithm.exploration_std=-0.1"],
-     [r"^--resfit\.exploration_std=-0\.1: must be a finite number >= 0$"]),
-    ("resfit_nan_target_noise", FI, ["--algorithm.target_noise_std=nan"],
-     [r"^--resfit\.target_noise_std=nan: must be a finite number >= 0$"]),
-    ("resfit_negative_noise_clip", FI, ["--algorithm.target_noise_clip=-1"],
-     [r"^--resfit\.target_noise_clip=-1\.0: must be a finite number >= 0$"]),
-    ("resfit_zero_n_step", FI, ["--algorithm.n_step=0"], [r"^--resfit\.n_step=0: must be an integer >= 1$"]),
-    ("resfit_gamma_above_one", FI, ["--algorithm.gamma=1.5"], [r"^--resfit\.gamma=1\.5: must be a number in \(0, 1\]$"]),
-    ("resfit_zero_gamma", FI, ["--algorithm.gamma=0"], [r"^--resfit\.gamma=0\.0: must be a number in \(0, 1\]$"]),
-    ("resfit_zero_critic_lr", FI, ["--algorithm.critic_lr=0"], [r"^--resfit\.critic_lr=0\.0: must be a finite number > 0$"]),
-    ("resfit_nan_actor_lr", FI, ["--algorithm.actor_lr=nan"], [r"^--resfit\.actor_lr=nan: must be a finite number > 0$"]),
-    ("resfit_negative_weight_decay", FI, ["--algorithm.weight_decay=-1e-4"],
-     [r"^--resfit\.weight_decay=-0\.0001: must be a finite number >= 0$"]),
-    ("resfit_infinite_grad_clip", FI, ["--algorithm.grad_clip=inf"],
-     [r"^--resfit\.grad_clip=inf: must be a finite number > 0$"]),
-    ("resfit_negative_tau", FI, ["--algorithm.tau=-0.1"], [r"^--resfit\.tau=-0\.1: must be a number in \(0, 1\]$"]),
-    ("resfit_zero_batch", FI, ["--algorithm.batch_size=0"], [r"^--resfit\.batch_size=0: must be an integer >= 1$"]),
-    ("resfit_negative_gradient_steps", FI, ["--algorithm.gradient_steps=-1"],
-     [r"^--resfit\.gradient_steps=-1: must be an integer >= 0$"]),
-    ("resfit_negative_warmup", FI, ["--algorithm.critic_warmup_steps=-1"],
-     [r"^--resfit\.critic_warmup_steps=-1: must be an integer >= 0$"]),
-    ("resfit_zero_actor_delay", FI, ["--algorithm.actor_delay=0"], [r"^--resfit\.actor_delay=0: must be an integer >= 1$"]),
-    ("resfit_offline_fraction_one", FI, ["--algorithm.offline_fraction=1"],
-     [r"^--resfit\.offline_fraction=1\.0: must be a number in \[0, 1\)$"]),
+    # ResFiTConfig (--algorithm.type=resfit --algorithm.*)
+    ("resfit_zero_hidden", FI, ["--algorithm.type=resfit", "--algorithm.hidden=0"], [r"^--algorithm\.hidden=0: must be an integer >= 1$"]),
+    ("resfit_negative_layers", FI, ["--algorithm.type=resfit", "--algorithm.layers=-1"], [r"^--algorithm\.layers=-1: must be an integer >= 0$"]),
+    ("resfit_unknown_activation", FI, ["--algorithm.type=resfit", "--algorithm.activation=gelu"],
+     [r"^--algorithm\.activation='gelu': must be one of 'tanh', 'relu', 'mish'$"]),
+    ("resfit_zero_ensemble", FI, ["--algorithm.type=resfit", "--algorithm.ensemble_size=0"], [r"^--algorithm\.ensemble_size=0: must be an integer >= 1$"]),
+    ("resfit_zero_action_scale", FI, ["--algorithm.type=resfit", "--algorithm.action_scale=0"],
+     [r"^--algorithm\.action_scale=0\.0: must be a finite number > 0$"]),
+    ("resfit_negative_exploration_std", FI, ["--algorithm.type=resfit", "--algorithm.exploration_std=-0.1"],
+     [r"^--algorithm\.exploration_std=-0\.1: must be a finite number >= 0$"]),
+    ("resfit_nan_target_noise", FI, ["--algorithm.type=resfit", "--algorithm.target_noise_std=nan"],
+     [r"^--algorithm\.target_noise_std=nan: must be a finite number >= 0$"]),
+    ("resfit_negative_noise_clip", FI, ["--algorithm.type=resfit", "--algorithm.target_noise_clip=-1"],
+     [r"^--algorithm\.target_noise_clip=-1\.0: must be a finite number >= 0$"]),
+    ("resfit_zero_n_step", FI, ["--algorithm.type=resfit", "--algorithm.n_step=0"], [r"^--algorithm\.n_step=0: must be an integer >= 1$"]),
+    ("resfit_gamma_above_one", FI, ["--algorithm.type=resfit", "--algorithm.gamma=1.5"], [r"^--algorithm\.gamma=1\.5: must be a number in \(0, 1\]$"]),
+    ("resfit_zero_gamma", FI, ["--algorithm.type=resfit", "--algorithm.gamma=0"], [r"^--algorithm\.gamma=0\.0: must be a number in \(0, 1\]$"]),
+    ("resfit_zero_critic_lr", FI, ["--algorithm.type=resfit", "--algorithm.critic_lr=0"], [r"^--algorithm\.critic_lr=0\.0: must be a finite number > 0$"]),
+    ("resfit_nan_actor_lr", FI, ["--algorithm.type=resfit", "--algorithm.actor_lr=nan"], [r"^--algorithm\.actor_lr=nan: must be a finite number > 0$"]),
+    ("resfit_negative_weight_decay", FI, ["--algorithm.type=resfit", "--algorithm.weight_decay=-1e-4"],
+     [r"^--algorithm\.weight_decay=-0\.0001: must be a finite number >= 0$"]),
+    ("resfit_infinite_grad_clip", FI, ["--algorithm.type=resfit", "--algorithm.grad_clip=inf"],
+     [r"^--algorithm\.grad_clip=inf: must be a finite number > 0$"]),
+    ("resfit_negative_tau", FI, ["--algorithm.type=resfit", "--algorithm.tau=-0.1"], [r"^--algorithm\.tau=-0\.1: must be a number in \(0, 1\]$"]),
+    ("resfit_zero_batch", FI, ["--algorithm.type=resfit", "--algorithm.batch_size=0"], [r"^--algorithm\.batch_size=0: must be an integer >= 1$"]),
+    ("resfit_negative_gradient_steps", FI, ["--algorithm.type=resfit", "--algorithm.gradient_steps=-1"],
+     [r"^--algorithm\.gradient_steps=-1: must be an integer >= 0$"]),
+    ("resfit_negative_warmup", FI, ["--algorithm.type=resfit", "--algorithm.critic_warmup_steps=-1"],
+     [r"^--algorithm\.critic_warmup_steps=-1: must be an integer >= 0$"]),
+    ("resfit_zero_actor_delay", FI, ["--algorithm.type=resfit", "--algorithm.actor_delay=0"], [r"^--algorithm\.actor_delay=0: must be an integer >= 1$"]),
+    ("resfit_offline_fraction_one", FI, ["--algorithm.type=resfit", "--algorithm.offline_fraction=1"],
+     [r"^--algorithm\.offline_fraction=1\.0: must be a number in \[0, 1\)$"]),
     # ExplorerConfig (--explorer.*; checked whatever the preset is)
     ("explorer_bad_encoder", FI, ["--explorer.encoder=resnet18"],
      [r"^--explorer\.encoder='resnet18': must be 'state', 'torchvision:<arch>' or 'package\.module:factory'$"]),
@@ -527,8 +533,8 @@ def test_config_field(name, command, args, patterns, base_dir, tmp_path, capsys)
     user_folder(tmp_path / "a_folder")
     out = tmp_path / "out"
     values = dict(base=base_dir, out=out, file=tmp_path / "a_file.txt", folder=tmp_path / "a_folder")
-    argv = finetune_args(base_dir, out) if command == "finetune" else [command, f"--policy.path={base_dir}"] \
-        if command == "eval" else [command]
+    argv = finetune_args(base_dir, out, *[a for a in args if a.startswith("--algorithm.type")]) \
+        if command == "finetune" else [command, f"--policy.path={base_dir}"] if command == "eval" else [command]
     # the case's own arguments come last: they override the defaults given here
     argv += [a.format(**values) for a in OUTPUT_ARGS[command] + args]
     before = snapshot(tmp_path)

@@ -89,7 +89,7 @@ def test_finetune_and_eval_count_faults_and_run_to_the_end(tiny_base_dir, tmp_pa
     cfg = FinetuneConfig(task=flaky_task, total_env_steps=96, eval_every=96, eval_episodes=2, eval_n_envs=2,
                          n_envs=2, learning_starts=4, buffer_capacity=1000, output_dir=str(tmp_path / "run"))
     cfg.base.path = str(tiny_base_dir)
-    cfg.agent.hidden, cfg.agent.ensemble_size, cfg.agent.batch_size = 16, 2, 4
+    cfg.algorithm.hidden, cfg.algorithm.ensemble_size, cfg.algorithm.batch_size = 16, 2, 4
     summary = finetune(cfg, progress=False)
     assert summary["env_steps"] == 96
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]

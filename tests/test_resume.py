@@ -34,16 +34,16 @@ def metrics_steps(out: Path) -> list[int]:
 def _finetune_then_hang(args: list[str]) -> None:
     """The run, stopped for good once it has written its metrics row at CRASH_AFTER env steps: past its checkpoint
     at CHECKPOINT_EVERY, before the next one, so the SIGKILL always lands at the same point of the run."""
-    from lerobot_dfx.commands import finetune
+    from lerobot_dfx.rl import metrics
 
-    write = finetune.MetricsLog.write
+    write = metrics.MetricsLog.write
 
     def write_then_hang(self, row):
         write(self, row)
         if row["env_steps"] == CRASH_AFTER:
             time.sleep(600)
 
-    finetune.MetricsLog.write = write_then_hang
+    metrics.MetricsLog.write = write_then_hang
     sys.exit(main(args))
 
 

@@ -103,8 +103,7 @@ def evaluate(cfg: EvalConfig) -> dict:
 def format_report(report: dict) -> str:
     lo, hi = report["success_ci95"]
     return (
-        f"{report['task']} ({report.get('policy_mode', 'base')} policy): success {report['success_rate']:.3f} "
-        f"(95% CI {lo:.3f}-{hi:.3f}) over "
+        f"{report['task']}: success {report['success_rate']:.3f} (95% CI {lo:.3f}-{hi:.3f}) over "
         f"{report['episodes']} episodes, return {report['return_mean']:.3f} ± {report['return_std']:.3f}, "
-        f"mean length {report['length_mean']:.1f}"
+        f"mean length {report['length_mean']:.1f} ({report.get('policy_mode', 'base')} policy)"
     )

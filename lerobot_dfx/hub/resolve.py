@@ -24,7 +24,7 @@ def is_hub_id(value: str | os.PathLike) -> bool:
 
 
 def resolve_folder(path_or_repo_id: str | os.PathLike, revision: str | None = None, *,
-                   missing: str = "policy folder", flag: str = "--policy.path", **hub_kwargs) -> Path:
+                   missing: str = "policy folder", flag: str = "--policy.path=<folder>", **hub_kwargs) -> Path:
     """A local folder for a directory or a Hub id. missing: what the folder is, for the error when it is neither;
     flag: the option that takes a local folder instead, for the offline error. hub_kwargs: cache_dir,
     force_download, token, local_files_only (LeRobot's from_pretrained passes these)."""
@@ -45,7 +45,7 @@ def resolve_folder(path_or_repo_id: str | os.PathLike, revision: str | None = No
     except (LocalEntryNotFoundError, OSError) as err:
         raise CheckpointError(
             f"cannot reach the Hugging Face Hub for {str(path_or_repo_id)!r} and it is not in the local cache "
-            f"({type(err).__name__}). Offline, either pass a local directory ({flag}=<folder>) or download it once "
+            f"({type(err).__name__}). Offline, either pass a local directory ({flag}) or download it once "
             f"on a networked machine with `hf download {path_or_repo_id}`, copy the cache "
             "(~/.cache/huggingface/hub) here and set HF_HUB_OFFLINE=1."
         ) from err

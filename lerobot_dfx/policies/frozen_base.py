@@ -78,7 +78,7 @@ def resolve_pretrained(path_or_repo_id: str | os.PathLike, revision: str | None 
     from lerobot_dfx.hub.resolve import resolve_folder
 
     return resolve_folder(path_or_repo_id, revision, missing="checkpoint directory",
-                          flag="--base.path (finetune) or --policy.path (eval)")
+                          flag="--base.path=<folder> for finetune, --policy.path=<folder> for eval")
 
 
 def _load_config(directory: Path, device: str, overrides: Mapping[str, object]):
