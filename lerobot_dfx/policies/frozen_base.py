@@ -26,6 +26,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
 from lerobot_dfx.errors import CheckpointError, ConfigError, FeatureMismatchError
+from lerobot_dfx.policies.lerobot_internals import check_model, conditional_sample, global_conditioning
 
 SUPPORTED_TYPES = ("diffusion", "dfx_flow")
 
@@ -126,6 +127,7 @@ class FrozenBase:
         self._normalizer = next(s for s in preprocessor.steps if isinstance(s, NormalizerProcessorStep))
         self._unnormalizer = next(s for s in postprocessor.steps if isinstance(s, UnnormalizerProcessorStep))
         self.model = policy.diffusion
+        check_model(self.model)  # the LeRobot internals we call are still there, or a loud error now
         if self.config.type == "diffusion":
             self.model.noise_scheduler = self._ddim_scheduler(self.config)
             self.config.noise_scheduler_type = "DDIM"
@@ -279,7 +281,7 @@ class FrozenBase:
             )
         if self.config.image_features:
             obs["observation.images"] = torch.stack([obs[k] for k in self.config.image_features], dim=-4)
-        return self.model._prepare_global_conditioning(obs)
+        return global_conditioning(self.model, obs)
 
     @torch.no_grad()
     def sample_conditioned(self, global_cond: Tensor, noise: Tensor) -> Tensor:
@@ -293,7 +295,7 @@ class FrozenBase:
         flat_noise = noise.reshape(-1, *self.noise_shape).to(self.device, torch.float32)
         if flat_cond.shape[0] != flat_noise.shape[0]:
             raise ValueError(f"noise leading dims {tuple(lead)} do not match {global_cond.shape[0]} observations")
-        trajectory = self.model.conditional_sample(flat_noise.shape[0], global_cond=flat_cond, noise=flat_noise)
+        trajectory = conditional_sample(self.model, flat_noise.shape[0], flat_cond, flat_noise)
         start = self.n_obs_steps - 1
         chunk = trajectory[:, start : start + self.n_action_steps]
         return chunk.reshape(*lead, self.n_action_steps, self.action_dim)

@@ -177,7 +177,9 @@ class DfxFinetunedPolicy(PreTrainedPolicy):
         image_keys = list(self.base.config.image_features)
         if image_keys:
             obs[OBS_IMAGES] = torch.stack([obs[k] for k in image_keys], dim=-4)
-        return self.base.model._prepare_global_conditioning(obs)
+        from lerobot_dfx.policies.lerobot_internals import global_conditioning
+
+        return global_conditioning(self.base.model, obs)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None, **kwargs) -> Tensor:
