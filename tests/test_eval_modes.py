@@ -58,6 +58,13 @@ def test_finetune_evaluates_both_modes_and_saves_the_better_one(tiny_base_dir, t
     assert summary["policy_mode"] == better
     assert json.loads((out / "config.json").read_text())["policy_mode"] == better
     assert "acts in mode" in (out / "README.md").read_text()
+    from huggingface_hub import ModelCard
+
+    card = ModelCard.load(out / "README.md")  # the metadata parses back, both modes as model-index results
+    assert card.data.library_name == "lerobot" and "dsrl" in card.data.tags and "two_route" in card.data.tags
+    results = {r.metric_name.split(" ")[0]: r.metric_value for r in card.data.eval_results}
+    assert results == {m: final[f"eval_{m}_success_rate"] for m in ("stochastic", "deterministic")}
+    assert "lerobot-dfx finetune --base.path=" in card.text and "--exploration.type=dfexpense" in card.text
     capsys.readouterr()
     assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", "--output=",
                  "--policy_mode=deterministic"]) == 0

@@ -212,8 +212,47 @@ def _card_hyperparameters(config: DfxFinetunedConfig, run_config: dict) -> dict:
     return hyper
 
 
+def _card_data(config: DfxFinetunedConfig, run_config: dict, rows: list[dict], metric: str, base_is_hub: bool):
+    """The card's metadata with huggingface_hub's ModelCardData: tags, base model, dataset, and every evaluation
+    mode's final figure as model-index eval results."""
+    from huggingface_hub import EvalResult, ModelCardData
+
+    results = []
+    last = rows[-1] if rows else {}
+    for mode in (m for m in POLICY_MODES if f"eval_{m}_success_rate" in last):
+        key = f"eval_{mode}_return" if metric == "return" else f"eval_{mode}_success_rate"
+        results.append(EvalResult(task_type="robotics", dataset_type=config.task or "env", dataset_name=config.task or "env",
+                                  metric_type="return" if metric == "return" else "success_rate",
+                                  metric_name=f"{mode} policy {metric} ({run_config.get('eval_episodes', '?')} episodes, "
+                                              f"{last['env_steps']} env steps)", metric_value=float(last[key])))
+    demos = run_config.get("demos", {}) if run_config.get("algo") == "resfit" else {}
+    return ModelCardData(library_name="lerobot", license="apache-2.0", pipeline_tag="robotics",
+                         tags=[t for t in ("lerobot", "robotics", "dfx_finetuned", "lerobot-dfx", config.algo, config.task) if t],
+                         base_model=config.base_source if base_is_hub else None,
+                         datasets=[demos["repo_id"]] if demos.get("repo_id") else None,
+                         model_name=f"{config.task or 'policy'}-{config.algo}-finetuned",
+                         eval_results=results or None)
+
+
+def _card_commands(config: DfxFinetunedConfig, run_config: dict) -> list[str]:
+    """The commands that reproduce the run and evaluate the policy."""
+    given = run_config.get("finetune_config", {})
+    base = run_config.get("base", {}).get("path", "<base>")
+    flags = [f"--base.path={base}", f"--task={config.task}", f"--seed={config.seed}",
+             f"--exploration.type={given.get('exploration', {}).get('type', 'dfexpense')}",
+             f"--algorithm.type={config.algo}", f"--total_env_steps={given.get('total_env_steps', '?')}"]
+    return ["## Reproduce and evaluate", "", "```bash", "lerobot-dfx finetune " + " ".join(flags),
+            f"lerobot-dfx eval --policy.path=<this folder> --task={config.task or '<task>'} "
+            f"--policy_mode={config.policy_mode}",
+            "lerobot-eval --policy.path=<this repo or folder> --env.type=<env> --eval.n_episodes=50", "```", ""]
+
+
 def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_config: dict | None = None) -> Path:
-    """README.md (Hub model card) and learning_curve.png for a finetuned folder."""
+    """README.md (Hub model card, metadata through huggingface_hub's ModelCard) and learning_curve.png."""
+    from huggingface_hub import ModelCard
+
+    from lerobot_dfx.hub.resolve import is_hub_id
+
     directory = Path(directory)
     run_config = run_config or {}
     rows = _read_metrics(directory)
@@ -223,16 +262,9 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
     preset = run_config.get("preset")
     title = f"{config.task}: {config.algo}" + (f" / {preset}" if preset else "")
     curve = plot_learning_curve(rows, directory / CURVE_NAME, metric, title)
-    from lerobot_dfx.hub.resolve import is_hub_id
-
     base_is_hub = bool(config.base_source) and not Path(config.base_source).is_absolute() and is_hub_id(
         config.base_source)
-    front = ["---", "library_name: lerobot", "pipeline_tag: robotics", "license: apache-2.0", "tags:"]
-    front += [f"- {t}" for t in ("lerobot", "robotics", "dfx_finetuned", "lerobot-dfx", config.algo, config.task) if t]
-    if base_is_hub:
-        front.append(f"base_model: {config.base_source}")
-    front.append("---")
-    lines = front + ["", f"# {config.task or 'policy'}: {config.base_type} policy finetuned with {config.algo.upper()}", ""]
+    lines = [f"# {config.task or 'policy'}: {config.base_type} policy finetuned with {config.algo.upper()}", ""]
     lines += [
         f"A frozen LeRobot `{config.base_type}` policy with a {method}, trained online by "
         "`lerobot-dfx finetune`. Exploration is off when it acts.", "",
@@ -251,16 +283,16 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
     if curve is not None:
         lines += ["", "## Learning curve", "", f"![learning curve]({CURVE_NAME})"]
     lines += ["", "## Hyperparameters", "", "```json", json.dumps(_card_hyperparameters(config, run_config), indent=2),
-              "```", "", "## Usage", "",
-              "Needs `lerobot-dfx` installed (it provides the `dfx_finetuned` policy type to LeRobot).", "", "```bash",
-              "lerobot-eval --policy.path=<this repo or folder> --env.type=<env> --eval.n_episodes=50",
-              f"lerobot-dfx eval --policy.path=<this folder> --task={config.task or '<task>'}", "```", "", "```python",
+              "```", "", *_card_commands(config, run_config), "## Usage", "",
+              "Needs `lerobot-dfx` installed (it provides the `dfx_finetuned` policy type to LeRobot).", "", "```python",
               "from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedPolicy, load_dfx_finetuned_processors",
               "policy = DfxFinetunedPolicy.from_pretrained('<this repo or folder>')",
               "pre, post = load_dfx_finetuned_processors('<the same folder>')",
               "```", ""]
+    card_data = _card_data(config, run_config, rows, metric, base_is_hub)
+    card = ModelCard(f"---\n{card_data.to_yaml()}\n---\n\n" + "\n".join(lines))
     path = directory / CARD_NAME
-    path.write_text("\n".join(lines))
+    card.save(path)
     return path
 
 
