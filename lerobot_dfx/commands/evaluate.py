@@ -36,6 +36,9 @@ class EvalConfig:
     policy_mode: str = ""
     # Stream the executed chunks and episode results to Rerun (--rerun.mode=spawn|connect|save), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)
+    # Write the first this many episodes as mp4 files, <output's folder>/videos/episode_003_success.mp4 (tasks
+    # whose env renders a camera: TwoRoute's "top", robosuite's "agentview"); 0: none.
+    videos: int = 0
 
     def __post_init__(self):
         from lerobot_dfx.envs import get_task
@@ -52,6 +55,13 @@ class EvalConfig:
                 f"--output={Path(self.output or '.') / 'eval.json'})")
         check_device(self.device)
         one_of(self, "policy_mode", ("", "stochastic", "deterministic"))
+        at_least(self, "videos", 0)
+        require(self, "videos", self.videos <= self.episodes, f"at most the number of episodes ({self.episodes})")
+        require(self, "videos", self.videos == 0 or bool(self.output),
+                "0 when --output is empty (the videos go to <output's folder>/videos)")
+
+    def video_folder(self) -> Path:
+        return Path(self.output).expanduser().parent / "videos"
 
     def validate(self) -> None:
         """Re-check a config changed after it was made (one that was made was checked by __post_init__)."""
@@ -80,7 +90,13 @@ def evaluate(cfg: EvalConfig) -> dict:
             cfg.policy.path, num_inference_steps=cfg.num_inference_steps, device=cfg.device, revision=cfg.policy.revision
         )
         policy = BasePolicy(base, seed=cfg.seed)
-    venv = make_vector_env(cfg.task, cfg.n_envs, **cfg.env_kwargs)
+    venv = make_vector_env(cfg.task, cfg.n_envs, render_frames=cfg.videos > 0, **cfg.env_kwargs)
+    if cfg.videos:
+        from lerobot_dfx.envs import get_task
+        from lerobot_dfx.rl.videos import EpisodeVideoRecorder
+
+        venv = EpisodeVideoRecorder(venv, cfg.video_folder(), cfg.videos, cfg.episodes, fps=get_task(cfg.task).fps,
+                                    task=cfg.task)
     stream = RerunStream(cfg.rerun, run_dir=Path(cfg.output).parent if cfg.output else None, task=cfg.task,
                          env_kwargs=cfg.env_kwargs, n_agents=cfg.n_envs, recording_name="eval", section="eval")
     try:
@@ -94,6 +110,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     report = {"task": cfg.task, "policy": cfg.policy.path, "num_inference_steps": base.num_inference_steps,
               "policy_mode": getattr(policy, "mode", "base"),
               **summarize(results), "config": asdict(cfg)}
+    if cfg.videos:
+        report["videos"] = venv.written
     if cfg.output:
         Path(cfg.output).parent.mkdir(parents=True, exist_ok=True)
         Path(cfg.output).write_text(json.dumps(report, indent=2))

@@ -177,12 +177,20 @@ def make_env(task: str, render_mode: str | None = None, **kwargs) -> gym.Env:
         raise ConfigError(f"task {task!r} rejected --env_kwargs {kwargs}: {err}") from err
 
 
-def make_vector_env(task: str, n_envs: int, *, use_async: bool | None = None, **kwargs) -> gym.vector.VectorEnv:
-    """N copies of a task as one vector env with same-step autoreset (async by default for heavy envs)."""
+def make_vector_env(task: str, n_envs: int, *, use_async: bool | None = None, render_frames: bool = False,
+                    **kwargs) -> gym.vector.VectorEnv:
+    """N copies of a task as one vector env with same-step autoreset (async by default for heavy envs).
+    render_frames: each env renders (render_mode='rgb_array') into info['frame'] for `rl.videos`."""
     if n_envs < 1:
         raise ConfigError(f"n_envs must be >= 1, got {n_envs}")
     spec = get_task(task)
-    fns = [lambda: FaultTolerantEnv(make_env(task, **kwargs)) for _ in range(n_envs)]
+    if render_frames:
+        from lerobot_dfx.rl.videos import RenderFrames
+
+        fns = [lambda: RenderFrames(FaultTolerantEnv(make_env(task, **{**kwargs, "render_mode": "rgb_array"})))
+               for _ in range(n_envs)]
+    else:
+        fns = [lambda: FaultTolerantEnv(make_env(task, **kwargs)) for _ in range(n_envs)]
     use_async = spec.heavy if use_async is None else use_async
     cls = gym.vector.AsyncVectorEnv if use_async and n_envs > 1 else gym.vector.SyncVectorEnv
     return cls(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)

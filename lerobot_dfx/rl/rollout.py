@@ -50,6 +50,11 @@ def final_info_value(info: dict, key: str, index: int, default=False):
     return default
 
 
+def episode_quota(num_episodes: int, n_envs: int) -> np.ndarray:
+    """Each env's fixed share of the episodes, decided up front."""
+    return np.array([num_episodes // n_envs + (i < num_episodes % n_envs) for i in range(n_envs)])
+
+
 @dataclass
 class EpisodeResult:
     env_index: int
@@ -67,7 +72,7 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
 
     bar = tqdm(total=num_episodes, desc=progress, unit="ep", leave=False, disable=progress is None, mininterval=1.0)
     n = venv.num_envs
-    quota = np.array([num_episodes // n + (i < num_episodes % n) for i in range(n)])
+    quota = episode_quota(num_episodes, n)
     finished = np.zeros(n, dtype=int)
     obs, _ = venv.reset(seed=seed)
     history = ObservationHistory(policy.n_obs_steps, keys=obs_keys)
