@@ -89,3 +89,22 @@ def test_a_task_without_a_camera_gets_a_one_line_error(tiny_base_dir, tmp_path, 
 def test_bad_video_counts_are_refused(tiny_base_dir, args, message, capsys):
     assert main(["eval", f"--policy.path={tiny_base_dir}", "--episodes=2", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_finetune_writes_videos_at_each_evaluation(tiny_base_dir, tmp_path):
+    out = tmp_path / "run"
+    assert main(["finetune", f"--base.path={tiny_base_dir}", f"--output_dir={out}", "--total_env_steps=16",
+                 "--eval_every=16", "--eval_episodes=2", "--eval_n_envs=2", "--eval_videos=1", "--n_envs=2",
+                 "--learning_starts=8", "--algorithm.hidden=16", "--algorithm.layers=1", "--algorithm.ensemble_size=2",
+                 "--algorithm.batch_size=8", "--algorithm.noise_critic_steps=1", "--num_inference_steps=2",
+                 EIGHT_STEPS]) == 0
+    steps = [json.loads(line)["env_steps"] for line in (out / "metrics.jsonl").read_text().splitlines()]
+    written = sorted(p.relative_to(out / "videos").parent.as_posix() for p in (out / "videos").rglob("*.mp4"))
+    assert written == sorted(f"{s}/{m}" for s in steps for m in ("stochastic", "deterministic"))
+    for path in (out / "videos").rglob("*.mp4"):
+        assert path.name.startswith("episode_000_") and 1 <= len(decode(path)) <= 8
+
+
+def test_finetune_refuses_more_videos_than_eval_episodes(capsys):
+    assert main(["finetune", "--eval_episodes=2", "--eval_videos=3"]) == 2
+    assert "eval_videos" in capsys.readouterr().err

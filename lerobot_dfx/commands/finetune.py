@@ -72,6 +72,9 @@ class FinetuneConfig:
     # and/or 'deterministic' (DSRL: w = b tanh(mu(s)); ResFiT: the residual alone, the ResFiT reference's). The
     # first mode is the one reported as eval_success_rate; every mode gets its own eval_<mode>_* columns.
     eval_modes: list[str] = field(default_factory=lambda: ["stochastic", "deterministic"])
+    # Write the first this many episodes of each evaluation as mp4 files, <run>/videos/<env_steps>/<mode>/
+    # episode_000_success.mp4 (tasks whose env renders a camera, as `lerobot-dfx eval --videos`); 0: none.
+    eval_videos: int = 0
     # How the saved LeRobot policy acts: 'best' (the mode with the higher final evaluation, ties to the first of
     # eval_modes), 'stochastic' or 'deterministic'. `lerobot-dfx eval --policy_mode=` can run the other.
     policy_mode: str = "best"
@@ -124,6 +127,9 @@ class FinetuneConfig:
         require(self, "eval_modes", bool(self.eval_modes) and set(self.eval_modes) <= set(POLICY_MODES)
                 and len(set(self.eval_modes)) == len(self.eval_modes), f"a non-empty list of distinct {POLICY_MODES}")
         one_of(self, "policy_mode", ("best", *POLICY_MODES))
+        at_least(self, "eval_videos", 0)
+        require(self, "eval_videos", self.eval_videos <= self.eval_episodes,
+                f"at most eval_episodes ({self.eval_episodes})")
         not_a_file(self, "output_dir")
         from lerobot_dfx.envs import get_task
 
@@ -214,7 +220,7 @@ def checkpoint_dir(out: Path, ctx) -> Path:
 
 # Fields a resumed run may change: budgets and where results go, not what is learned or how.
 RESUMABLE_CHANGES = ("resume", "overwrite", "total_env_steps", "checkpoint_every", "rerun", "push_to_hub", "repo_id",
-                     "private")
+                     "private", "eval_videos")
 
 
 def prepare_run_dir(cfg: FinetuneConfig, out: Path, ckpt_dir: Path) -> bool:

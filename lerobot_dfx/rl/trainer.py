@@ -106,7 +106,7 @@ class Trainer:
                                                device=cfg.device, revision=cfg.base.revision)
         self.venv = make_vector_env(cfg.task, cfg.n_envs, **cfg.env_kwargs)
         # Made once: heavy envs (robosuite) cost seconds to create in every subprocess.
-        self.eval_venv = make_vector_env(cfg.task, cfg.eval_n_envs, **cfg.env_kwargs) if self.main else None
+        self.eval_venv = self._make_eval_venv() if self.main else None
         self.base.check_compatible(*env_feature_shapes(self.venv))
         self.dims = dims = agent_dims(self.base)
         self.agent = make_agent(cfg.algorithm, dims)
@@ -233,6 +233,18 @@ class Trainer:
         loop.owed_updates -= steps
 
     # ---- evaluation, checkpoints ---------------------------------------------------------------------------------
+    def _make_eval_venv(self):
+        """The evaluation vector env; with --eval_videos, wrapped to record its first episodes (rl/videos.py)."""
+        from lerobot_dfx.envs import get_task, make_vector_env
+        from lerobot_dfx.rl.videos import EpisodeVideoRecorder
+
+        cfg = self.cfg
+        venv = make_vector_env(cfg.task, cfg.eval_n_envs, render_frames=cfg.eval_videos > 0, **cfg.env_kwargs)
+        if not cfg.eval_videos:
+            return venv
+        return EpisodeVideoRecorder(venv, self.out / "videos", cfg.eval_videos, cfg.eval_episodes,
+                                    fps=get_task(cfg.task).fps, task=cfg.task)
+
     def evaluate_and_checkpoint(self, steps: int) -> None:
         cfg = self.cfg
         if self.main:
@@ -248,6 +260,8 @@ class Trainer:
         cfg, row = self.cfg, {"env_steps": steps}
         self.agent.eval()
         for mode, policy in self.policies.items():
+            if cfg.eval_videos:  # the recorder writes this evaluation's videos here
+                self.eval_venv.folder = self.out / "videos" / str(steps) / mode
             ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
                                  progress=f"eval {mode} at {steps}" if self.progress else None)
             row.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
