@@ -10,6 +10,8 @@ from lerobot_dfx.validation import non_empty, require
 # Where the built-in task's base and demos live (made on the fly by the main job when missing).
 BUILTIN_BASE = "outputs/bases/two_route"
 BUILTIN_DATASET_ROOT = "outputs/demos/two_route"
+# How a finetuned policy acts: a sample of its actor, or the actor's mode (see policies/finetuned.py).
+POLICY_MODES = ("stochastic", "deterministic")
 
 
 @dataclass

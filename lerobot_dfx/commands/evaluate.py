@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lerobot_dfx.config_types import PolicyRef
+from lerobot_dfx.config_types import POLICY_MODES, PolicyRef
 from lerobot_dfx.validation import at_least, one_of, recheck, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream
 
@@ -54,7 +54,7 @@ class EvalConfig:
                 f"the path of the JSON report file to write, not an existing folder (e.g. "
                 f"--output={Path(self.output or '.') / 'eval.json'})")
         check_device(self.device)
-        one_of(self, "policy_mode", ("", "stochastic", "deterministic"))
+        one_of(self, "policy_mode", ("", *POLICY_MODES))
         at_least(self, "videos", 0)
         require(self, "videos", self.videos <= self.episodes, f"at most the number of episodes ({self.episodes})")
         require(self, "videos", self.videos == 0 or bool(self.output),
@@ -68,15 +68,9 @@ class EvalConfig:
         recheck(self)
 
 
-def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...]]:
-    obs_space = venv.single_observation_space
-    obs_shapes = {k: tuple(s.shape) for k, s in obs_space.spaces.items()}
-    return obs_shapes, tuple(venv.single_action_space.shape)
-
-
 def evaluate(cfg: EvalConfig) -> dict:
     recheck(cfg)  # a config changed after it was made
-    from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.envs import env_feature_shapes, make_vector_env
     from lerobot_dfx.policies.finetuned import is_finetuned_dir, load_finetuned
     from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.rl.rollout import BasePolicy, run_episodes, summarize

@@ -19,9 +19,9 @@ import torch
 from lerobot_dfx.agents.config import AlgorithmConfig
 from lerobot_dfx.agents.dsrl import DSRLConfig
 from lerobot_dfx.agents.resfit import ResFiTConfig
-from lerobot_dfx.config_types import BUILTIN_BASE, BUILTIN_DATASET_ROOT, DatasetConfig, PolicyRef
+from lerobot_dfx.config_types import BUILTIN_BASE, BUILTIN_DATASET_ROOT, POLICY_MODES, DatasetConfig, PolicyRef
 from lerobot_dfx.errors import CheckpointError, ConfigError
-from lerobot_dfx.exploration.config import DFExpEnseConfig, ExplorationConfig, make_exploration
+from lerobot_dfx.exploration.config import DFExpEnseConfig, ExplorationConfig, make_exploration, methods
 from lerobot_dfx.exploration.explorers import ExplorerConfig
 from lerobot_dfx.utils import seed_everything
 from lerobot_dfx.validation import FieldError, at_least, not_a_file, one_of, require
@@ -122,8 +122,6 @@ class FinetuneConfig:
         for name in ("learning_starts", "seed", "checkpoint_every", "cluster_size", "torch_threads"):
             at_least(self, name, 0)
         at_least(self, "num_inference_steps", 1, none_ok=True)
-        from lerobot_dfx.policies.finetuned import POLICY_MODES
-
         require(self, "eval_modes", bool(self.eval_modes) and set(self.eval_modes) <= set(POLICY_MODES)
                 and len(set(self.eval_modes)) == len(self.eval_modes), f"a non-empty list of distinct {POLICY_MODES}")
         one_of(self, "policy_mode", ("best", *POLICY_MODES))
@@ -138,8 +136,6 @@ class FinetuneConfig:
 
     def _resolve_preset(self) -> None:
         """--preset=X is --exploration.type=X; with other --exploration.* fields, name the type itself."""
-        from lerobot_dfx.exploration.config import methods
-
         if self.preset and self.preset not in methods():
             raise FieldError("preset", self.preset, "one of " + ", ".join(repr(m) for m in methods()))
         if not self.preset or self.preset == self.exploration.type:

@@ -194,3 +194,10 @@ def make_vector_env(task: str, n_envs: int, *, use_async: bool | None = None, re
     use_async = spec.heavy if use_async is None else use_async
     cls = gym.vector.AsyncVectorEnv if use_async and n_envs > 1 else gym.vector.SyncVectorEnv
     return cls(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def env_feature_shapes(venv) -> tuple[dict[str, tuple[int, ...]], tuple[int, ...]]:
+    """The per-agent observation shapes {key: shape} and the action shape of a vector env."""
+    obs_space = venv.single_observation_space
+    obs_shapes = {k: tuple(s.shape) for k, s in obs_space.spaces.items()}
+    return obs_shapes, tuple(venv.single_action_space.shape)

@@ -23,10 +23,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from lerobot_dfx.exploration.config import INTERESTS
 from lerobot_dfx.exploration.scoring import ExplorationTerms
 from lerobot_dfx.validation import FieldError, at_least, positive, recheck, require
 
-INTERESTS = ("ensemble", "e3b", "plan2explore")
 _ENCODER_SPEC = re.compile(r"[A-Za-z_][\w.]*:[\w.]+")  # torchvision:<arch> or package.module:factory
 
 

@@ -11,18 +11,17 @@ from __future__ import annotations
 
 import fnmatch
 import logging
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot_dfx.errors import DfxError
+from lerobot_dfx.hub.resolve import HUB_ID
 from lerobot_dfx.validation import non_empty, require
 
 log = logging.getLogger(__name__)
 
 ALLOW_PATTERNS = ["*.json", "*.safetensors", "*.md", "*.png", "*.jsonl", "*.csv"]
 IGNORE_PATTERNS = ["*.tmp", ".cache/*", "*/.cache/*", ".git/*", "*.log", "checkpoints/*", "shards/*"]  # resume state stays local
-_REPO_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
 TOKEN_HELP = ("log in with `hf auth login` (or set HF_TOKEN=<token>) using a token with write access from "
               "https://huggingface.co/settings/tokens")
 
@@ -51,7 +50,7 @@ class PushConfig:
         # Empty folder and repo_id are the defaults; push_folder names them when they are missing.
         require(self, "folder", not (self.folder and Path(self.folder).expanduser().is_file()),
                 "a policy folder to upload, not a file")
-        require(self, "repo_id", not self.repo_id or _REPO_ID.fullmatch(self.repo_id) is not None,
+        require(self, "repo_id", not self.repo_id or HUB_ID.fullmatch(self.repo_id) is not None,
                 "'user/name' or 'org/name'")
         require(self, "revision", self.revision is None or bool(self.revision.strip()),
                 "a branch name, or null for the default branch")
@@ -109,7 +108,7 @@ def push_folder(folder: str | Path, repo_id: str, *, private: bool = False, revi
 
     folder = Path(folder)
     _check_folder(folder)
-    if not _REPO_ID.fullmatch(repo_id or ""):
+    if not HUB_ID.fullmatch(repo_id or ""):
         raise HubError(f"repo_id must look like 'user/name' or 'org/name', got {repo_id!r}")
     if constants.is_offline_mode():
         raise HubError("huggingface_hub is in offline mode (HF_HUB_OFFLINE=1): unset HF_HUB_OFFLINE to push")

@@ -24,6 +24,7 @@ import torch
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
+from lerobot_dfx.config_types import POLICY_MODES
 from lerobot_dfx.errors import CheckpointError
 from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedConfig, DfxFinetunedPolicy, make_agent
 from lerobot_dfx.policies.dfx_finetuned.configuration_dfx_finetuned import EMBEDDED_BASE
@@ -32,8 +33,6 @@ from lerobot_dfx.policies.frozen_base import FrozenBase
 log = logging.getLogger(__name__)
 
 POLICY_TYPE = "dfx_finetuned"
-# How a finetuned policy acts (see FinetunedPolicy).
-POLICY_MODES = ("stochastic", "deterministic")
 CARD_NAME = "README.md"
 CURVE_NAME = "learning_curve.png"
 

@@ -138,7 +138,8 @@ class FleetCollector:
         n, m = chunks.shape[:2]
         s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
         q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)
-        raw = {k: v[scored] for k, v in self.obs.items()}
+        # Only the baselines' own models read the raw observations: no copy for the ensemble's scoring.
+        raw = {k: v[scored] for k, v in self.obs.items()} if self.explorer is not None else {}
         terms = self.scorer.terms(scored, s, raw, chunks, q)
         # Normalization sets: one over the fleet's candidates (every shard of the cluster), one per agent, or none.
         shards = self.ctx.cluster_size if self.ctx is not None and self.fleet_wide else 1

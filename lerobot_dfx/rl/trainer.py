@@ -95,8 +95,7 @@ class Trainer:
     # ---- setup ---------------------------------------------------------------------------------------------------
     def _load_inputs(self) -> None:
         from lerobot_dfx.agents.config import make_agent
-        from lerobot_dfx.commands.evaluate import env_feature_shapes
-        from lerobot_dfx.envs import make_vector_env
+        from lerobot_dfx.envs import env_feature_shapes, make_vector_env
         from lerobot_dfx.policies.finetuned import agent_dims
         from lerobot_dfx.policies.frozen_base import FrozenBase
         from lerobot_dfx.rl.nstep import NStepAccumulator
@@ -257,22 +256,22 @@ class Trainer:
 
     def evaluate(self, steps: int) -> dict:
         """One evaluation per mode of cfg.eval_modes; the first mode's figures are the row's eval_success_rate."""
-        cfg, row = self.cfg, {"env_steps": steps}
+        cfg, per_mode = self.cfg, {}
         self.agent.eval()
         for mode, policy in self.policies.items():
             if cfg.eval_videos:  # the recorder writes this evaluation's videos here
                 self.eval_venv.folder = self.out / "videos" / str(steps) / mode
             ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
                                  progress=f"eval {mode} at {steps}" if self.progress else None)
-            row.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
+            per_mode.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
                         f"eval_{mode}_success_hi": ev["success_ci95"][1], f"eval_{mode}_return": ev["return_mean"],
                         f"eval_{mode}_env_faults": ev["env_faults"]})
         self.agent.train()
         first = cfg.eval_modes[0]
-        row = {"env_steps": steps, "wall_s": round(time.time() - self.t0, 1),
-               **{f"eval_{k}": row[f"eval_{first}_{k}"] for k in ("success_rate", "success_lo", "success_hi", "return",
-                                                                   "env_faults")},
-               **row, **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates}
+        headline = {f"eval_{k}": per_mode[f"eval_{first}_{k}"]
+                    for k in ("success_rate", "success_lo", "success_hi", "return", "env_faults")}
+        row = {"env_steps": steps, "wall_s": round(time.time() - self.t0, 1), **headline, **per_mode,
+               **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates}
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
         self.metrics.write(row)
         self.stream.log_scalars(row)
