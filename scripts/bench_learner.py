@@ -10,11 +10,11 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
   step at the defaults).
 - default (paper-exact): the reference's schedule (update_path='round', distill_source='base'): gradient steps,
   then the distillation once per round on fresh batches, pairs fresh through the base.
-- stored (option): the same schedule with distillation pairs stored in the replay rows (distill_source='stored');
-  the round also pays for the pairs of its N new rows (agent.distillation_pairs, one base call of N rows), as the
-  collector will when it stores them.
-- noise_critic (approximation, not a default): stored plus td_bootstrap='noise_critic' (no base call in a
-  gradient step).
+- stored (option): the same schedule with distillation pairs stored in the replay rows (distill_source='stored',
+  pairs_per_row P): no base call in the distillation. The collector makes the pairs of its N new rows in its own
+  base call of the decision (N x M candidates plus N x P pair rows); the round pays that call's marginal cost,
+  measured in the round: time(base over N x (M + P) rows) - time(base over N x M rows).
+- noise_critic (approximation): stored plus td_bootstrap='noise_critic' (no base call in a gradient step).
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
 
@@ -34,7 +34,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import make_base  # noqa: E402
 
+from lerobot_dfx.agents.distillation import sample_with_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
+from lerobot_dfx.exploration.config import DFExpEnseConfig  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
@@ -49,7 +51,7 @@ PATHS = {
 def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, generator) -> ReplayBuffer:
     """A replay buffer of synthetic rows (random features, chunks in [-1, 1], sparse rewards), with pairs."""
     noise_dim = dims["noise_shape"][0] * dims["noise_shape"][1]
-    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=True)
+    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=agent.pairs_per_row)
     for start in range(0, rows, 256):
         n = min(256, rows - start)
         obs = torch.randn(n, dims["obs_dim"], generator=generator)
@@ -63,15 +65,27 @@ def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, genera
     return buffer
 
 
-def make_round(name: str, agent, base, buffer, n_envs: int, generator):
-    """One decision round of path `name` as a function of no arguments."""
+def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator):
+    """One decision round of path `name` as a function of no arguments returning the seconds it cost."""
     sample = lambda: buffer.sample(agent.cfg.batch_size, generator)  # noqa: E731
-    new_obs = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator)
+    s = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator)
+    noises = torch.randn(n_envs, m, *base.noise_shape, generator=generator)
+    rows = torch.arange(n_envs)
 
-    def one_round():
-        if name in ("stored", "noise_critic"):  # the pairs of this round's N new rows
-            agent.distillation_pairs(new_obs, base, generator)
+    def pair_cost() -> float:
+        """The marginal seconds of this round's N new rows' pairs in the collection's base call."""
+        t = time.perf_counter()
+        base.sample_conditioned(s, noises)  # the collection's call without pairs
+        without = time.perf_counter() - t
+        t = time.perf_counter()
+        sample_with_pairs(base, s, noises, rows, agent.pairs_per_row, generator)  # ... and with them
+        return time.perf_counter() - t - without
+
+    def one_round() -> float:
+        extra = pair_cost() if agent.pairs_per_row else 0.0
+        t = time.perf_counter()
         agent.train_round(sample, base, generator)
+        return time.perf_counter() - t + extra
 
     return one_round
 
@@ -97,19 +111,19 @@ def main():
                                    dataclasses.replace(cfg, **overrides))
     g = torch.Generator().manual_seed(0)
     buffer = filled_buffer(agents["stored"], base, dims, 4096, args.terminal_fraction, g)
-    rounds = {n: make_round(n, a, base, buffer, args.n_envs, g) for n, a in agents.items()}
+    m = DFExpEnseConfig().spec().m  # candidates per agent of the default exploration
+    rounds = {n: make_round(n, a, base, buffer, args.n_envs, m, g) for n, a in agents.items()}
     print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, "
           f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps}, noise_critic_steps "
-          f"{cfg.noise_critic_steps} per round; fleet {args.n_envs}; terminal rows {args.terminal_fraction:.0%}; "
+          f"{cfg.noise_critic_steps} per round; {agents['stored'].pairs_per_row} pairs per row (stored paths); fleet "
+          f"{args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
           f"torch threads {torch.get_num_threads()}")
     for fn in rounds.values():  # warm-up
         fn()
     spent = dict.fromkeys(rounds, 0.0)
     for _ in range(args.rounds):  # interleaved: one round of each path in turn
         for name, fn in rounds.items():
-            t = time.perf_counter()
-            fn()
-            spent[name] += time.perf_counter() - t
+            spent[name] += fn()
     rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
     notes = {"per_step": "earlier update: distillation in every step, pairs through the base",
              "default": "reference schedule, fresh pairs through the base (paper-exact)",

@@ -145,3 +145,30 @@ def test_buffer_is_circular_and_validates_rows():
         buf.add(reward=torch.zeros(1))
     with pytest.raises(RuntimeError, match="empty"):
         ReplayBuffer(2, 1, 1, 1).sample(1)
+
+
+def test_rows_carry_distillation_pairs_of_their_own_state_made_in_the_decisions_base_call(tiny_base):
+    """distill_source='stored': each finished decision's row carries P pairs (w ~ N(0, I), pi_dp(s, w)) of the
+    row's own observation features s, in the same base call as the candidates (one call per decision)."""
+    venv = fleet(AGENTS)
+    dims = agent_dims(tiny_base)
+    cfg = DSRLConfig(hidden=16, layers=2, ensemble_size=4, distill_source="stored", pairs_per_row=3)
+    agent = DSRLNAAgent(dims["obs_dim"], tiny_base.noise_shape, dims["chunk_dim"], cfg)
+    collector = FleetCollector(venv, tiny_base, agent, ExplorationConfig(m=3, p=1, alpha=0.5), seed=0)
+    collector.reset()
+    calls = []
+    original = tiny_base.sample_conditioned
+    tiny_base.sample_conditioned = lambda s, w: calls.append(len(s)) or original(s, w)
+    try:
+        rows = [r for r in (collector.step() for _ in range(9)) if r is not None]
+    finally:
+        del tiny_base.sample_conditioned  # the instance attribute: back to the class's method
+    flat = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+    assert flat["distill_noise"].shape == (len(flat["reward"]), 3, 16)
+    assert len(calls) == collector.stats.norm_sets  # one base call per decision, pairs included
+    w = flat["distill_noise"].reshape(-1, 3, *tiny_base.noise_shape)
+    torch.testing.assert_close(flat["distill_chunk"], tiny_base.sample_conditioned(flat["obs"], w).flatten(2),
+                               atol=1e-5, rtol=0)
+    buffer = ReplayBuffer(64, dims["obs_dim"], 16, dims["chunk_dim"], distill_pairs=agent.pairs_per_row)
+    buffer.add(**{k: v for k, v in flat.items() if k != "agent"})
+    assert buffer.sample(5)["distill_chunk"].shape == (5, 3, dims["chunk_dim"])

@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
+from lerobot_dfx.agents.distillation import pick_pairs, sample_with_pairs
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent, NoiseActor
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.policies.finetuned import agent_dims
@@ -95,12 +96,36 @@ class NoBase:
 
 
 def test_distillation_pairs_are_noise_and_the_bases_chunk_of_it(tiny_base):
-    agent = tiny_agent(tiny_base)
+    agent = tiny_agent(tiny_base, distill_source="stored", pairs_per_row=3)
     s = torch.randn(5, agent_dims(tiny_base)["obs_dim"])
     pairs = agent.distillation_pairs(s, tiny_base, torch.Generator().manual_seed(3))
-    w = torch.randn((5, *tiny_base.noise_shape), generator=torch.Generator().manual_seed(3))  # w ~ N(0, I), unclipped
-    torch.testing.assert_close(pairs["distill_noise"], w.flatten(1))
-    torch.testing.assert_close(pairs["distill_chunk"], tiny_base.sample_conditioned(s, w).flatten(1))
+    w = torch.randn((5, 3, *tiny_base.noise_shape), generator=torch.Generator().manual_seed(3))  # N(0, I), unclipped
+    torch.testing.assert_close(pairs["distill_noise"], w.flatten(2))
+    torch.testing.assert_close(pairs["distill_chunk"], tiny_base.sample_conditioned(s, w).flatten(2))
+
+
+def test_pairs_made_in_the_candidates_base_call_are_the_bases_chunks(tiny_base):
+    """sample_with_pairs: the candidates' chunks as a call of their own gives them, and pairs of the chosen rows."""
+    s = torch.randn(4, agent_dims(tiny_base)["obs_dim"])
+    noises = torch.randn(4, 3, *tiny_base.noise_shape)
+    rows = torch.tensor([1, 3])
+    chunks, pairs = sample_with_pairs(tiny_base, s, noises, rows, 2, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(chunks, tiny_base.sample_conditioned(s, noises), atol=1e-5, rtol=0)
+    w = pairs["distill_noise"].reshape(2, 2, *tiny_base.noise_shape)
+    torch.testing.assert_close(pairs["distill_chunk"], tiny_base.sample_conditioned(s[rows], w).flatten(2),
+                               atol=1e-5, rtol=0)
+    assert pairs["distill_noise"].std() > 0.5  # plain N(0, I) noise, not the candidates'
+
+
+def test_each_distillation_step_uses_one_of_a_rows_pairs_at_random():
+    batch = {"distill_noise": torch.arange(12.0).reshape(3, 4, 1).expand(3, 4, 2),
+             "distill_chunk": -torch.arange(12.0).reshape(3, 4, 1)}
+    picks = [pick_pairs(batch, torch.Generator().manual_seed(i)) for i in range(20)]
+    for w, a in picks:
+        assert w.shape == (3, 2) and a.shape == (3, 1)
+        assert torch.equal(w[:, 0], -a[:, 0])  # noise and chunk of the same pair
+        assert torch.equal(w[:, 0] // 4, torch.arange(3.0))  # from the row's own pairs
+    assert len({tuple(w[:, 0].tolist()) for w, _ in picks}) > 5
 
 
 def test_critic_step_is_the_td_formula_with_the_base_only_on_bootstrapping_rows(tiny_base):
@@ -126,11 +151,12 @@ def test_critic_step_is_the_td_formula_with_the_base_only_on_bootstrapping_rows(
 def test_distillation_is_the_formula_and_uses_stored_pairs_without_the_base(tiny_base):
     agent = tiny_agent(tiny_base, distill_source="stored")
     batch = synthetic_batch(tiny_base, pairs_from=agent)
+    w, a = pick_pairs(batch, torch.Generator().manual_seed(5))  # the pairs distill draws with the same generator
     with torch.no_grad():  # Q^W_k(s, w) regresses on the online Q^A_k(s, pi_dp(s, w)), head by head
-        target = agent.q_action(torch.cat([batch["obs"], batch["distill_chunk"]], -1))
-        expected = (agent.q_noise(torch.cat([batch["obs"], batch["distill_noise"]], -1)) - target).pow(2).mean(0).sum()
+        target = agent.q_action(torch.cat([batch["obs"], a], -1))
+        expected = (agent.q_noise(torch.cat([batch["obs"], w], -1)) - target).pow(2).mean(0).sum()
     before = copy.deepcopy(agent.q_noise.state_dict())
-    loss = agent.distill([batch], NoBase(tiny_base))  # stored pairs: no base call
+    loss = agent.distill([batch], NoBase(tiny_base), torch.Generator().manual_seed(5))  # stored pairs: no base call
     assert loss == pytest.approx(expected.item(), rel=1e-5)
     assert any(not torch.equal(v, before[k]) for k, v in agent.q_noise.state_dict().items())
     fresh = tiny_agent(tiny_base, distill_source="base")  # the paper's fresh draws: through the base
@@ -195,9 +221,9 @@ def test_the_temperature_adapts_from_the_references_start(tiny_base):
 
 
 def test_replay_rows_keep_their_distillation_pairs(tiny_base):
-    agent = tiny_agent(tiny_base)
+    agent = tiny_agent(tiny_base, distill_source="stored", pairs_per_row=2)
     dims = agent_dims(tiny_base)
-    buffer = ReplayBuffer(8, dims["obs_dim"], 16, dims["chunk_dim"], distill_pairs=True)
+    buffer = ReplayBuffer(8, dims["obs_dim"], 16, dims["chunk_dim"], distill_pairs=agent.pairs_per_row)
     batch = synthetic_batch(tiny_base, n=4, pairs_from=agent)
     rows = {**batch, "noise": torch.zeros(4, 16), "truncated": torch.zeros(4, dtype=torch.bool),
             "executed": torch.full((4,), 4), "nsteps": torch.ones(4, dtype=torch.long)}
@@ -213,7 +239,7 @@ def test_replay_rows_keep_their_distillation_pairs(tiny_base):
     ("action_magnitude", -1.0), ("hidden", 0), ("layers", 0), ("ensemble_size", 0), ("gradient_steps", -1),
     ("noise_critic_steps", -1), ("target_heads", 11), ("target_heads", -1), ("init_temperature", 0.0),
     ("target_entropy", float("nan")), ("activation", "gelu"), ("update_path", "fast"), ("distill_source", "x"),
-    ("td_bootstrap", "q"), ("batch_size", 2.5),
+    ("td_bootstrap", "q"), ("batch_size", 2.5), ("pairs_per_row", 0),
 ])
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ConfigError, match=field):

@@ -1,17 +1,15 @@
-"""Distillation pairs for DSRL-NA's noise critic: (w ~ N(0, I), a = pi_dp(s, w)), made once per replay row.
+"""Distillation pairs for DSRL-NA's noise critic: (w ~ N(0, I), a = pi_dp(s, w)), P of them made once per replay row.
 
 Q^W(s, w) regresses on Q^A(s, pi_dp(s, w)) over w ~ N(0, I). The frozen base pi_dp never changes, so a pair
-(w, pi_dp(s, w)) drawn when a row is stored stays a valid sample of that expectation for the row's whole life in
-the buffer: the distillation steps then need no base call. The price is one fixed w per row instead of a fresh one
-at every use (the same expectation over the buffer, fewer distinct noises per state); `distill_source="base"`
-keeps the paper's fresh draws.
+(w, pi_dp(s, w)) drawn when a row is stored stays an exact sample of that expectation for the row's whole life in
+the buffer: the distillation steps then need no base call. The price is P fixed noises per state instead of a
+fresh one at every use (the same expectation over the buffer, fewer distinct noises per state); each distillation
+step draws one of a row's P pairs at random. `distill_source="base"` keeps the paper's fresh draws.
 
-Wiring (the trainer/collector): when decision rows with observation features `obs` [n, C] are stored, call
-
-    rows.update(agent.distillation_pairs(rows["obs"], base, generator))   # adds DISTILL_FIELDS
-    buffer.add(**rows)                                                      # buffer made with distill_pairs=True
-
-Cheapest is to put the n pair noises into the collector's candidate call of the base (one call, n more rows).
+Where they are made: in the collector's own base call of a decision (`sample_with_pairs`), P more rows per deciding
+agent appended to its candidates, so they cost the marginal rows of a call the fleet makes anyway (the base is
+latency-bound at fleet batch sizes; scripts/bench_learner.py charges that marginal cost). The collector carries them
+with the decision until its replay row is stored (`lerobot_dfx.rl.collector`).
 """
 
 from __future__ import annotations
@@ -21,17 +19,48 @@ from torch import Tensor
 
 from lerobot_dfx.rl.buffer import DISTILL_FIELDS
 
-__all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs"]
+__all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs", "pick_pairs", "sample_with_pairs"]
+
+
+def _pair_noise(n: int, pairs: int, noise_shape: tuple[int, int], device, generator) -> Tensor:
+    """w ~ N(0, I) [n, P, H, A], unclipped (the base was trained on N(0, I))."""
+    return torch.randn((n, pairs, *noise_shape), generator=generator).to(device)
 
 
 @torch.no_grad()
-def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int],
-                       generator: torch.Generator | None = None) -> dict[str, Tensor]:
-    """For observation features s [n, C]: {"distill_noise": w [n, H*A] ~ N(0, I) (unclipped, noise_shape (H, A)),
-    "distill_chunk": pi_dp(s, w) [n, n_act*A]} in one batched base call."""
-    w = torch.randn((s.shape[0], *noise_shape), generator=generator, device=s.device)
+def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int], generator: torch.Generator | None = None,
+                       pairs: int = 1) -> dict[str, Tensor]:
+    """For observation features s [n, C]: {"distill_noise": w [n, P, H*A] ~ N(0, I), "distill_chunk":
+    pi_dp(s, w) [n, P, n_act*A]} in one batched base call."""
+    w = _pair_noise(s.shape[0], pairs, noise_shape, s.device, generator)
     a = base.sample_conditioned(s, w)
-    return {"distill_noise": w.flatten(1), "distill_chunk": a.flatten(1)}
+    return {"distill_noise": w.flatten(2), "distill_chunk": a.flatten(2)}
+
+
+@torch.no_grad()
+def sample_with_pairs(base, s: Tensor, noises: Tensor, pair_rows: Tensor, pairs: int,
+                      generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+    """The candidates' chunks and the distillation pairs of the rows `pair_rows` of s, in one base call.
+
+    s [n, C], noises [n, M, H, A] -> chunks [n, M, n_act, A] (what base.sample_conditioned(s, noises) gives) and
+    the pairs of s[pair_rows] as `distillation_pairs` returns them."""
+    n, m = noises.shape[:2]
+    w = _pair_noise(len(pair_rows), pairs, noises.shape[2:], noises.device, generator)
+    conds = torch.cat([s.repeat_interleave(m, 0), s[pair_rows].repeat_interleave(pairs, 0)])
+    flat = base.sample_conditioned(conds, torch.cat([noises.flatten(0, 1), w.flatten(0, 1)]))
+    chunks, pair_chunks = flat.split([n * m, len(pair_rows) * pairs])
+    return chunks.reshape(n, m, *flat.shape[1:]), {
+        "distill_noise": w.flatten(2), "distill_chunk": pair_chunks.reshape(len(pair_rows), pairs, -1)}
+
+
+def pick_pairs(batch: dict[str, Tensor], generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+    """One of each row's P stored pairs, drawn uniformly: (w [B, H*A], pi_dp(s, w) [B, n_act*A])."""
+    w, a = batch["distill_noise"], batch["distill_chunk"]
+    if w.ndim == 2:  # one pair per row
+        return w, a
+    j = torch.randint(w.shape[1], (w.shape[0],), generator=generator).to(w.device)
+    rows = torch.arange(w.shape[0], device=w.device)
+    return w[rows, j], a[rows, j]
 
 
 def has_pairs(batch: dict[str, Tensor]) -> bool:

@@ -44,7 +44,7 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
 from lerobot_dfx.agents.config import AlgorithmConfig
-from lerobot_dfx.agents.distillation import distillation_pairs, has_pairs
+from lerobot_dfx.agents.distillation import distillation_pairs, has_pairs, pick_pairs
 from lerobot_dfx.agents.networks import ACTIVATIONS, EnsembleMLP, mlp
 from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
 from lerobot_dfx.validation import at_least, finite, in_range, one_of, positive
@@ -109,6 +109,9 @@ class DSRLConfig(AlgorithmConfig):
     # the default: one w per row let the actor collapse onto Q^W's errors in a built-in run (entropy -17.9 vs -6.0
     # with fresh pairs, eval 0.07 vs 0.44 at 4k env steps; one seed each).
     distill_source: str = "base"
+    # Pairs stored per replay row under distill_source='stored' (made in the collector's base call of the decision;
+    # each distillation step uses one of a row's pairs, drawn at random).
+    pairs_per_row: int = 4
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
     # no base call per gradient step; an approximation, untested on learning curves).
     td_bootstrap: str = "action_critic"
@@ -118,7 +121,7 @@ class DSRLConfig(AlgorithmConfig):
 
     def __post_init__(self):
         positive(self, "lr", "action_magnitude", "init_temperature")
-        for name in ("hidden", "layers", "ensemble_size", "batch_size"):
+        for name in ("hidden", "layers", "ensemble_size", "batch_size", "pairs_per_row"):
             at_least(self, name, 1)
         for name in ("gradient_steps", "noise_critic_steps", "target_heads"):
             at_least(self, name, 0)
@@ -229,11 +232,21 @@ class DSRLNAAgent(nn.Module):
     def deterministic_noise(self, s: Tensor) -> Tensor:
         return self.actor.deterministic(s).reshape(s.shape[0], *self.noise_shape)
 
+    @property
+    def pairs_per_row(self) -> int:
+        """Distillation pairs the replay rows carry (0: the distillation draws fresh ones through the base)."""
+        return self.cfg.pairs_per_row if self.cfg.distill_source == "stored" else 0
+
+    @torch.no_grad()
+    def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:
+        """M candidate noises per agent [n, M, H, A]: p BC-SR noises N(0, I) then M - p actor samples."""
+        return propose_noises(self.sample_noise(s, spec.m - spec.p, generator=generator), spec, generator=generator)
+
     @torch.no_grad()
     def propose_candidates(self, s: Tensor, spec: CandidateSpec, base, generator: torch.Generator | None = None):
-        """M candidates per agent: p BC-SR noises N(0, I) then M - p actor samples, all through the base in one
-        batched call. Returns noises [n, M, H, A] and chunks [n, M, n_act, A]."""
-        noises = propose_noises(self.sample_noise(s, spec.m - spec.p, generator=generator), spec, generator=generator)
+        """The candidate noises, all through the base in one batched call. Returns noises [n, M, H, A] and chunks
+        [n, M, n_act, A]."""
+        noises = self.candidate_noises(s, spec, generator)
         return noises, base.sample_conditioned(s, noises)
 
     @torch.no_grad()
@@ -249,9 +262,9 @@ class DSRLNAAgent(nn.Module):
     # ---- learning --------------------------------------------------------------------------------------------
     @torch.no_grad()
     def distillation_pairs(self, s: Tensor, base, generator: torch.Generator | None = None) -> dict[str, Tensor]:
-        """Pairs for replay rows being stored, from their observation features s [n, C]: {"distill_noise":
-        w ~ N(0, I) [n, H*A], "distill_chunk": pi_dp(s, w) [n, n_act*A]} (see lerobot_dfx.agents.distillation)."""
-        return distillation_pairs(base, s, self.noise_shape, generator)
+        """Pairs for replay rows, from their observation features s [n, C]: {"distill_noise": w ~ N(0, I)
+        [n, P, H*A], "distill_chunk": pi_dp(s, w) [n, P, n_act*A]} (see lerobot_dfx.agents.distillation)."""
+        return distillation_pairs(base, s, self.noise_shape, generator, pairs=max(1, self.pairs_per_row))
 
     def _min_heads(self, q: Tensor, generator: torch.Generator | None) -> Tensor:
         """min over the target heads: all K, or target_heads of them drawn at random."""
@@ -338,7 +351,7 @@ class DSRLNAAgent(nn.Module):
             made = iter(zip(made_pairs["distill_noise"].split(sizes), made_pairs["distill_chunk"].split(sizes), strict=True))
         ws, chunks = [], []
         for b, st in zip(batches, stored, strict=True):
-            w, a = (b["distill_noise"], b["distill_chunk"]) if st else next(made)
+            w, a = pick_pairs(b, generator) if st else next(made)
             ws.append(w.flatten(1))
             chunks.append(a.flatten(1))
         return torch.cat([b["obs"] for b in batches]), torch.cat(ws), torch.cat(chunks)

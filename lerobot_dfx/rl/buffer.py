@@ -6,9 +6,9 @@ the executed steps, the next observation s', terminal (a real end: no bootstrap)
 bootstrap through it), how many of the chunk's steps ran before the episode ended, and how many decisions the row
 spans (1, or up to n for n-step rows; the TD target discounts its bootstrap by gamma^nsteps).
 
-With `distill_pairs=True` a row also holds one DSRL-NA distillation pair (`distill_noise` w ~ N(0, I),
-`distill_chunk` = pi_dp(s, w); `lerobot_dfx.agents.distillation`), made once when the row is stored, so the noise
-critic's distillation needs no base call. `fields` lists every field of this buffer (FIELDS plus the pairs).
+With `distill_pairs=P > 0` a row also holds P DSRL-NA distillation pairs (`distill_noise` w ~ N(0, I) [P, H*A],
+`distill_chunk` = pi_dp(s, w) [P, n_act*A]; `lerobot_dfx.agents.distillation`), made once when the row's decision
+was taken, so the noise critic's distillation needs no base call. `fields` lists every field of this buffer (FIELDS plus the pairs).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ DISTILL_FIELDS = ("distill_noise", "distill_chunk")
 
 
 class ReplayBuffer:
-    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: bool = False):
+    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: int = 0):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
         self.capacity = capacity
@@ -36,9 +36,11 @@ class ReplayBuffer:
             "executed": torch.zeros(capacity, dtype=torch.long),
             "nsteps": torch.ones(capacity, dtype=torch.long),
         }
+        if distill_pairs < 0:
+            raise ValueError(f"distill_pairs (pairs per row) must be >= 0, got {distill_pairs}")
         if distill_pairs:
-            self.data["distill_noise"] = torch.zeros(capacity, noise_dim)
-            self.data["distill_chunk"] = torch.zeros(capacity, chunk_dim)
+            self.data["distill_noise"] = torch.zeros(capacity, distill_pairs, noise_dim)
+            self.data["distill_chunk"] = torch.zeros(capacity, distill_pairs, chunk_dim)
         self.fields = FIELDS + (DISTILL_FIELDS if distill_pairs else ())
         self.size = 0
         self.ptr = 0

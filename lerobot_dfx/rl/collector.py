@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from lerobot_dfx.agents.distillation import sample_with_pairs
 from lerobot_dfx.exploration.config import ExplorationConfig
 from lerobot_dfx.exploration.scorers import make_scorer
 from lerobot_dfx.exploration.scoring import select_candidates
@@ -85,6 +86,7 @@ class FleetCollector:
         # Every agent scores its candidates whenever any agent decides (see the module docstring).
         self.fleet_wide = self.scorer is not None and exploration.normalization == "fleet"
         self.spec = exploration.spec()
+        self.pairs_per_row = getattr(agent, "pairs_per_row", 0)  # distillation pairs per replay row (DSRL-NA)
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
         self.seed = seed
@@ -105,6 +107,10 @@ class FleetCollector:
         self.chunk = torch.zeros(n, chunk, self.base.action_dim)
         self.env_chunk = np.zeros((n, chunk, self.base.action_dim), dtype=np.float32)
         self.step_in_chunk = np.full(n, chunk)  # every agent needs a decision
+        # The distillation pairs of each agent's current decision, stored with its row (DSRL-NA, stored pairs).
+        p, noise_dim = self.pairs_per_row, self.noise.shape[1] * self.noise.shape[2]
+        self.pairs = {"distill_noise": torch.zeros(n, p, noise_dim), "distill_chunk": torch.zeros(n, p, chunk *
+                      self.base.action_dim)} if p else {}
         self.reward_acc = np.zeros(n)
         self.episode_return = np.zeros(n)
 
@@ -118,20 +124,30 @@ class FleetCollector:
         if len(scored) == 0:
             return None
         s = base.condition({k: v[scored] for k, v in self.history.get().items()})  # [n, C]
-        # [n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
-        # its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk).
-        noises, chunks = self.agent.propose_candidates(s, spec, base, generator=self.generator)
+        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long)  # the deciding rows of `scored`
+        noises, chunks, pairs = self._propose(s, pos)
         terms, q = None, None
         if self.scorer is not None:
             terms, q = self._score(scored, s, chunks)
-        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long)  # the deciding rows of `scored`
         s, noises, chunks = s[pos], noises[pos], chunks[pos]
+        for key, value in (pairs or {}).items():  # kept until the decision's replay row is stored
+            self.pairs[key][agents] = value
         if terms is not None:
             terms, q = terms.rows(pos), q[pos]
             chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
         else:
             chosen = torch.zeros(len(agents), dtype=torch.long)
         return self._execute(agents, s, noises, chunks, chosen, terms, q) if len(agents) else None
+
+    def _propose(self, s: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor] | None]:
+        """[n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
+        its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk); for an agent
+        whose rows carry distillation pairs, the deciding rows' pairs too, in the same base call."""
+        if not self.pairs_per_row:
+            return (*self.agent.propose_candidates(s, self.spec, self.base, generator=self.generator), None)
+        noises = self.agent.candidate_noises(s, self.spec, generator=self.generator)
+        chunks, pairs = sample_with_pairs(self.base, s, noises, pos, self.pairs_per_row, self.generator)
+        return noises, chunks, pairs
 
     def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
         """The ensemble's q [n, M, K] of every candidate (one call) and the scorer's terms, over `scored`."""
@@ -216,6 +232,7 @@ class FleetCollector:
                 "executed": torch.as_tensor(self.step_in_chunk[finished].copy()),
                 "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.rl.nstep)
                 "agent": torch.as_tensor(finished),
+                **{k: v[finished] for k, v in self.pairs.items()},
             }
             if self.explorer is not None:
                 self.explorer.observe(finished, rows, {k: v[finished] for k, v in next_obs.items()})

@@ -109,10 +109,9 @@ class Trainer:
         self.base.check_compatible(*env_feature_shapes(self.venv))
         self.dims = dims = agent_dims(self.base)
         self.agent = make_agent(cfg.algorithm, dims)
-        # DSRL-NA's distill_source='stored': each row carries a distillation pair made once when it is stored.
-        self.store_pairs = getattr(cfg.algorithm, "distill_source", "base") == "stored"
+        # DSRL-NA's distill_source='stored': each row carries the distillation pairs made in its decision's base call.
         self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
-                                   dims["chunk_dim"], distill_pairs=self.store_pairs)
+                                   dims["chunk_dim"], distill_pairs=getattr(self.agent, "pairs_per_row", 0))
         # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
         self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
         self.offline = load_demo_replay(cfg, self.base) if cfg.uses_demos() else None
@@ -202,8 +201,6 @@ class Trainer:
         self.bar.update(self.cfg.n_envs * self.world)
         decisions = 0 if rows is None else len(rows["reward"])
         if rows is not None and (rows := self.nstep.add(rows)) is not None:
-            if self.store_pairs:
-                rows.update(self.agent.distillation_pairs(rows["obs"], self.base, self.generator))
             self.buffer.add(**rows)
         buffered = len(self.buffer)
         if self.world > 1:
