@@ -119,7 +119,7 @@ class FleetCollector:
     def decide(self, agents: np.ndarray, scored: np.ndarray | None = None) -> Decision | None:
         """Decide for `agents` (sorted indices), their candidates normalized together with those of `scored`
         (sorted, a superset of agents; default: agents alone)."""
-        cfg, spec, base = self.cfg, self.spec, self.base
+        cfg, base = self.cfg, self.base
         scored = agents if scored is None else scored
         if len(scored) == 0:
             return None
