@@ -18,17 +18,15 @@ from lerobot_dfx.cli import main
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.exploration.scoring import exploration_terms
 from lerobot_dfx.rl.collector import Decision
-from lerobot_dfx.viz.rerun_stream import TERMS, RerunConfig, RerunStream
+from lerobot_dfx.viz.rerun_stream import TERMS, RerunConfig, RerunStream, rrd_reader
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
 
 
 def read_rrd(path) -> tuple[dict[str, dict[int, list]], set[str]]:
     """{entity: {env_steps: Scalars row}} of the temporal Scalars, and every entity path in the recording."""
-    from rerun.chunk import RrdReader
-
     scalars, entities = defaultdict(dict), set()
-    for chunk in RrdReader(path).stream():
+    for chunk in rrd_reader(path).stream():
         entities.add(chunk.entity_path.lstrip("/"))
         if chunk.is_static:
             continue
@@ -117,6 +115,38 @@ def test_every_rate_limits_decisions_and_their_steps(tmp_path):
     assert scalars["fleet/agent_0/action"][31] == [3.0, 3.0]
 
 
+def blueprint_queries(path) -> dict[str, list[str]]:
+    """{view name: its ViewContents queries} of the blueprint saved in an .rrd."""
+    reader = rrd_reader(path)
+    names, queries = {}, {}
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        view = chunk.entity_path.strip("/").split("/")[:2]
+        for column, into in (("ViewBlueprint:display_name", names), ("ViewContents:query", queries)):
+            if column in batch.schema.names:
+                into["/".join(view)] = batch.column(column).to_pylist()[-1]
+    return {names[v][0]: q for v, q in queries.items() if v in names}
+
+
+def test_blueprint_views_list_every_agents_entities(tmp_path):
+    """Rerun matches whole paths and a trailing /** only: a `*` inside a query would leave its view empty (as the
+    score views were before the real viewer was looked at: scripts/screenshot_rerun_viewer.py)."""
+    path = tmp_path / "r.rrd"
+    stream = RerunStream(RerunConfig(mode="save", path=str(path)), task="two_route", n_agents=2, candidates=4)
+    stream.log_decision(fake_decision(), env_steps=0)
+    stream.close()
+    queries = blueprint_queries(path)
+    for view, qs in queries.items():
+        for q in qs:
+            assert "*" not in q.removesuffix("/**"), (view, q)
+    assert {"$origin/agent_1/candidates/3/e", "$origin/agent_0/candidates/0/e"} <= set(queries["e"])
+    assert set(queries["chosen candidate (index, BC-SR)"]) == {f"$origin/agent_{n}/{k}" for n in (0, 1)
+                                                               for k in ("chosen", "chosen_bcsr")}
+    assert set(queries["executed actions"]) == {"$origin/agent_0/action", "$origin/agent_1/action"}
+    assert "$origin/eval_success_rate" in queries["success rates"]
+    assert "-$origin/decisions" in queries["training"] and "$origin/**" in queries["training"]
+
+
 def test_bad_rerun_config(tiny_base_dir, tmp_path, capsys):
     with pytest.raises(ConfigError, match="off, spawn, connect, save"):
         RerunConfig(mode="live").validate()
@@ -133,14 +163,12 @@ def test_bad_rerun_config(tiny_base_dir, tmp_path, capsys):
 
 
 def test_eval_saves_executed_chunks_and_episode_results(tiny_base_dir, tmp_path):
-    from rerun.chunk import RrdReader
-
     rrd = tmp_path / "eval.rrd"
     assert main(["eval", f"--policy.path={tiny_base_dir}", "--episodes=2", "--n_envs=2",
                  f"--output={tmp_path / 'e.json'}", "--rerun.mode=save", f"--rerun.path={rrd}",
                  "--rerun.every=1", '--env_kwargs={"max_episode_steps": 8}']) == 0
     rows = defaultdict(int)
-    for chunk in RrdReader(rrd).stream():
+    for chunk in rrd_reader(rrd).stream():
         rows[chunk.entity_path.lstrip("/")] += chunk.num_rows
     assert rows["eval/episodes/success"] == 2 and rows["eval/episodes/log"] == 2
     assert rows["eval/agent_0/paths"] >= 2 and rows["eval/agent_1/chunk_action"] >= 2

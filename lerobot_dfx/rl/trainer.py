@@ -156,7 +156,8 @@ class Trainer:
             self.explorer.end_episodes(np.arange(cfg.n_envs))  # E3B's episodic memory belongs to the ended episodes
         self.stream = RerunStream(cfg.rerun if self.main else RerunConfig(), run_dir=self.out, task=cfg.task,
                                   env_kwargs=cfg.env_kwargs, n_agents=cfg.n_envs,
-                                  cameras=tuple(cfg.env_kwargs.get("cameras", ())), recording_name=self.out.name)
+                                  cameras=tuple(cfg.env_kwargs.get("cameras", ())), recording_name=self.out.name,
+                                  candidates=self.collector.spec.m)
         attach_collector(self.stream, self.collector)
         self.out.mkdir(parents=True, exist_ok=True)
         self.run_config = cfg.run_config(self.base, len(self.offline) if self.offline is not None else 0, self.world)

@@ -46,6 +46,15 @@ OSC_POSITION_SCALE = 0.05
 CHOSEN_COLOR = (40, 200, 80)
 BCSR_COLOR = (255, 150, 30)
 ACTOR_COLOR = (90, 130, 220)
+# The MetricsLog rows in [0, 1], drawn apart from the losses; the counters and confidence bounds are left out of the
+# training view (still in the recording): hundreds of decisions on one axis flatten every loss to a line at 0.
+TRAIN_RATES = ("eval_success_rate", "eval_stochastic_success_rate", "eval_deterministic_success_rate",
+               "train_success_rate", "bcsr_win_rate")
+TRAIN_OFF_SCALE = ("decisions", "train_episodes", "updates", "wall_s", "norm_set_mean", "env_faults",
+                   *[f"eval{mode}_{key}" for mode in ("", "_stochastic", "_deterministic")
+                     for key in ("env_faults", "success_lo", "success_hi", "return")])
+# M of the blueprint when the caller does not say (ExplorationConfig's default).
+DEFAULT_CANDIDATES = 3
 
 
 @dataclass
@@ -105,10 +114,11 @@ def path_model(task: str | None, env_kwargs: dict | None = None) -> tuple[str, f
     return "series", 0.0
 
 
-def exploration_blueprint(n_agents: int, kind: str = "planar", cameras: tuple[str, ...] = (), section: str = "fleet"):
+def exploration_blueprint(n_agents: int, kind: str = "planar", cameras: tuple[str, ...] = (), section: str = "fleet",
+                          candidates: int = DEFAULT_CANDIDATES):
     """The viewer layout: candidate paths (or chunk plots) per agent and the camera | candidate scores, chosen
     candidate, executed actions | training curves, episodes, episode log. section='eval': executed chunks per env
-    | episode results."""
+    | episode results. candidates: M, the candidates per agent whose scores the score views list."""
     import rerun.blueprint as rrb
 
     agents = range(max(1, n_agents))
@@ -131,15 +141,23 @@ def exploration_blueprint(n_agents: int, kind: str = "planar", cameras: tuple[st
                                    contents=["$origin/paths", "$origin/scene/**"]) for n in agents]
     left = [rrb.Grid(*paths, name="candidate paths")]
     left += [rrb.Spatial2DView(origin=f"camera/{cam}", name=cam) for cam in cameras[:1]]
+    # Rerun's view contents take whole paths or a trailing /** only (a `*` inside a path matches nothing), so every
+    # agent's (and candidate's) entity is listed.
+    per_agent = lambda *names: [f"$origin/agent_{n}/{name}" for n in agents for name in names]  # noqa: E731
     scores = rrb.Tabs(*[
-        rrb.TimeSeriesView(origin="fleet", name=term, contents=[f"$origin/*/candidates/*/{term}"])
+        rrb.TimeSeriesView(origin="fleet", name=term,
+                           contents=per_agent(*[f"candidates/{m}/{term}" for m in range(max(1, candidates))]))
         for term in ("e", "v_bar", "d_bar", "v", "d")
     ], name="candidate scores")
     middle = [scores,
               rrb.TimeSeriesView(origin="fleet", name="chosen candidate (index, BC-SR)",
-                                 contents=["$origin/*/chosen", "$origin/*/chosen_bcsr"]),
-              rrb.TimeSeriesView(origin="fleet", name="executed actions", contents=["$origin/*/action"])]
-    right = [rrb.TimeSeriesView(origin="train", name="training"),
+                                 contents=per_agent("chosen", "chosen_bcsr")),
+              rrb.TimeSeriesView(origin="fleet", name="executed actions", contents=per_agent("action"))]
+    rates = [f"$origin/{key}" for key in TRAIN_RATES]
+    right = [rrb.TimeSeriesView(origin="train", name="success rates", contents=rates),
+             rrb.TimeSeriesView(origin="train", name="training",
+                                contents=["$origin/**", *[f"-{r}" for r in rates],
+                                          *[f"-$origin/{key}" for key in TRAIN_OFF_SCALE]]),
              rrb.TimeSeriesView(origin="episodes", name="episodes",
                                 contents=["$origin/return", "$origin/success_rate"]),
              rrb.TextLogView(origin="episodes/log", name="episode log")]
@@ -147,12 +165,20 @@ def exploration_blueprint(n_agents: int, kind: str = "planar", cameras: tuple[st
                                         column_shares=[2, 2, 1.5]), collapse_panels=True)
 
 
+def rrd_reader(path: str | Path):
+    """Rerun's reader of an .rrd file: `rerun.chunk.RrdReader`, or the same class under `rerun.experimental` in the
+    rerun-sdk 0.33 that `lerobot[viz]` (rerun-sdk<0.34) allows."""
+    try:
+        from rerun.chunk import RrdReader
+    except ImportError:
+        from rerun.experimental import RrdReader
+    return RrdReader(path)
+
+
 def load_scalars(path: str | Path, timeline: str = TIMELINE) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The temporal Scalars of an .rrd, read back with Rerun's reader: {entity: (times [T], values [T, k])}."""
-    from rerun.chunk import RrdReader
-
     parts: dict[str, list] = {}
-    for chunk in RrdReader(path).stream():
+    for chunk in rrd_reader(path).stream():
         if chunk.is_static:
             continue
         batch = chunk.to_record_batch()
@@ -175,11 +201,13 @@ class RerunStream:
 
     def __init__(self, cfg: RerunConfig, run_dir: str | Path | None = None, task: str | None = None,
                  env_kwargs: dict | None = None, n_agents: int = 1, cameras: tuple[str, ...] = (),
-                 application_id: str = "lerobot_dfx", recording_name: str | None = None, section: str = "fleet"):
+                 application_id: str = "lerobot_dfx", recording_name: str | None = None, section: str = "fleet",
+                 candidates: int = DEFAULT_CANDIDATES):
         cfg.validate()
         self.cfg = cfg
         self.enabled = cfg.enabled
         self.section = section  # 'fleet' (finetune's collector) or 'eval' (lerobot-dfx eval)
+        self.candidates = candidates  # M: the blueprint lists each candidate's score entities
         self.rounds = 0  # decision rounds seen (logged or not)
         self.logged_rounds = 0
         self.active = False  # the latest decision round was logged: log the env steps of its chunks too
@@ -215,7 +243,7 @@ class RerunStream:
 
     # ---- layout -------------------------------------------------------------------------------------------------
     def blueprint(self):
-        return exploration_blueprint(self.n_agents, self.kind, self.cameras, self.section)
+        return exploration_blueprint(self.n_agents, self.kind, self.cameras, self.section, self.candidates)
 
     def _log_static(self) -> None:
         rr = self.rr
