@@ -19,6 +19,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -169,7 +170,7 @@ def serve(rrd: Path, log) -> tuple[subprocess.Popen, str]:
     """`rerun --serve-web` of the recording; returns the process and the viewer URL that loads it."""
     web, grpc = free_port(), free_port()
     proc = subprocess.Popen([rerun_cli(), "--serve-web", f"--web-viewer-port={web}", f"--port={grpc}", str(rrd)],
-                            stdout=log, stderr=subprocess.STDOUT)
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{web}"
     wait_for(lambda: urllib.request.urlopen(url, timeout=2).status == 200, 30, "the Rerun web viewer server", proc)
     # persist=false: no stored UI state from an earlier session overrides the recording's blueprint.
@@ -185,7 +186,7 @@ def launch_chromium(binary: str, width: int, height: int, profile: Path, log) ->
             # SwiftShader: WebGL on the CPU (no GPU, no display); Chromium refuses it unless told it is wanted.
             "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
             f"--window-size={width},{height}", "--hide-scrollbars", "--force-device-scale-factor=1", "about:blank"]
-    proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     port_file = profile / "DevToolsActivePort"
     port = wait_for(lambda: port_file.is_file() and port_file.read_text().split("\n")[0], 60,
                     "Chromium's DevTools port", proc)
@@ -280,16 +281,25 @@ def shrink_png(png: bytes, colors: int) -> bytes:
 
 
 def stop(proc: subprocess.Popen | None) -> None:
-    if proc is not None and proc.poll() is None:
-        proc.terminate()
+    """End a process we started and its children: `.venv/bin/rerun` is a Python launcher of the rerun_cli binary
+    and Chromium forks renderers, so the whole process group (its own session, see Popen) is signalled."""
+    if proc is None:
+        return
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
         try:
             proc.wait(timeout=10)
+            return
         except subprocess.TimeoutExpired:
-            proc.kill()
+            continue
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    work = None
     try:
         chromium = find_chromium(args.chromium)  # before the run: fail at once when there is no browser
         work = Path(tempfile.mkdtemp(prefix="rerun_shot_"))
@@ -310,7 +320,7 @@ def main(argv=None) -> int:
         args.out.write_bytes(png)
         print(f"wrote {args.out} ({len(png) / 1024:.0f} KiB) from {rrd}")
     except ScreenshotError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {e}" + (f" (logs in {work})" if work else ""), file=sys.stderr)
         return 1
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
