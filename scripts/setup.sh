@@ -32,5 +32,5 @@ fi
 
 # uv installs exactly what uv.lock pins (robosuite without mink, see pyproject's override-dependencies).
 "$PY" -m pip install -q --disable-pip-version-check "uv>=0.5" 2>/dev/null || "$PY" -m pip install -q "uv>=0.5"
-UV_PYTHON_DOWNLOADS=never "$PY" -m uv sync --frozen --extra test --python "$PY"
+UV_PYTHON_DOWNLOADS=never "$PY" -m uv sync --frozen --extra test --extra tracking --python "$PY"
 echo "setup: done; the environment is .venv (activate with: source .venv/bin/activate)"
