@@ -23,6 +23,7 @@ from lerobot_dfx.config_types import BUILTIN_BASE, BUILTIN_DATASET_ROOT, POLICY_
 from lerobot_dfx.errors import CheckpointError, ConfigError
 from lerobot_dfx.exploration.config import DFExpEnseConfig, ExplorationConfig, make_exploration, methods
 from lerobot_dfx.exploration.explorers import ExplorerConfig
+from lerobot_dfx.rl.tracking import TensorBoardConfig, WandBConfig
 from lerobot_dfx.utils import seed_everything
 from lerobot_dfx.validation import FieldError, at_least, not_a_file, one_of, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig
@@ -108,6 +109,11 @@ class FinetuneConfig:
     # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
     # --rerun.mode=spawn|connect|save (default off), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)
+    # Log every metrics row (and, to W&B, the run config) to Weights & Biases, LeRobot's fields: --wandb.enable=true
+    # --wandb.project= --wandb.entity= --wandb.mode=online|offline|disabled --wandb.run_id= --wandb.notes=; and/or
+    # to TensorBoard event files: --tensorboard.enable=true (in <run>/tensorboard). See lerobot_dfx/rl/tracking.py.
+    wandb: WandBConfig = field(default_factory=WandBConfig)
+    tensorboard: TensorBoardConfig = field(default_factory=TensorBoardConfig)
     # Push the finetuned policy folder to the Hugging Face Hub at the end (create_repo + upload_folder), as repo_id;
     # the token comes from `hf auth login` or HF_TOKEN and is checked before training starts.
     push_to_hub: bool = False
@@ -216,7 +222,7 @@ def checkpoint_dir(out: Path, ctx) -> Path:
 
 # Fields a resumed run may change: budgets and where results go, not what is learned or how.
 RESUMABLE_CHANGES = ("resume", "overwrite", "total_env_steps", "checkpoint_every", "rerun", "push_to_hub", "repo_id",
-                     "private", "eval_videos")
+                     "private", "eval_videos", "wandb", "tensorboard")
 
 
 def prepare_run_dir(cfg: FinetuneConfig, out: Path, ckpt_dir: Path) -> bool:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ from tqdm import tqdm
 
 from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.metrics import MetricsLog
+from lerobot_dfx.rl.tracking import run_trackers
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +44,7 @@ class LoopState:
     next_checkpoint: int = 0
     wall_offset: float = 0.0  # seconds spent by the run before it was resumed
     last: dict = field(default_factory=dict)  # the latest update's losses
+    wandb_run_id: str = ""  # the W&B run this run logs to: a resumed run continues it
 
 
 def sample_batch(online: ReplayBuffer, offline: ReplayBuffer | None, algo_cfg, generator) -> dict:
@@ -163,6 +166,9 @@ class Trainer:
         if self.main:
             (self.out / "run_config.json").write_text(json.dumps(self.run_config, indent=2))
         self.metrics = MetricsLog(self.out, rows) if self.main else None
+        self.trackers = run_trackers(cfg, self.out, self.run_config, rows, self.loop.wandb_run_id) if self.main else None
+        if self.trackers is not None:
+            self.loop.wandb_run_id = self.trackers.wandb_run_id or ""
         self.t0 = time.time() - self.loop.wall_offset
         self.bar = tqdm(total=cfg.total_env_steps, initial=self.env_steps, desc=f"finetune {cfg.method}",
                         unit="step", disable=not (self.progress and self.main), mininterval=2.0)
@@ -275,6 +281,7 @@ class Trainer:
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
         self.metrics.write(row)
         self.stream.log_scalars(row)
+        self.trackers.log(row)
         self.bar.set_postfix(eval_success=f"{row['eval_success_rate']:.2f}")
         log.info("env steps %d: eval success %s", steps,
                  ", ".join(f"{m} {row[f'eval_{m}_success_rate']:.3f}" for m in cfg.eval_modes))
@@ -293,6 +300,8 @@ class Trainer:
         self.bar.close()
         if self.metrics is not None:
             self.metrics.close()
+        if self.trackers is not None:  # called from learn's `finally`: an exception in flight marks the W&B run failed
+            self.trackers.close(failed=sys.exc_info()[0] is not None)
         self.stream.close()
         self.venv.close()
         if self.eval_venv is not None:

@@ -1,0 +1,159 @@
+"""Experiment tracking of a finetune run, the way `lerobot-train` does it: Weights & Biases (`--wandb.enable=true`,
+the fields of LeRobot's `WandBConfig`) and, with no account needed, TensorBoard (`--tensorboard.enable=true`).
+
+Both get every metrics row as it is written to metrics.jsonl: its numeric columns under the same names, at
+step = env_steps; W&B also gets the run config (run_config.json). W&B writes its run files under <run>/wandb/ and
+TensorBoard its event files under <run>/tensorboard/. A resumed run (`--resume=true`) continues the same W&B run:
+its id is kept in the checkpoint (and `--wandb.run_id` picks one); TensorBoard hides the events that the crashed run
+logged after the checkpoint (SummaryWriter's purge_step), since the resumed run makes those rows again.
+
+Neither library is imported unless enabled: they cost seconds to import, and they are an optional extra
+(`pip install 'lerobot-dfx[tracking]'`). Nothing secret is logged: W&B reads its key from `wandb login` or
+WANDB_API_KEY itself; neither is ever a config field or part of what is logged.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from lerobot_dfx.errors import ConfigError
+from lerobot_dfx.validation import FieldError, non_empty, not_a_file, one_of, require
+
+log = logging.getLogger(__name__)
+
+WANDB_MODES = ("online", "offline", "disabled")
+# wandb's own rules (wandb_settings.validate_project / validate_run_id), checked before the run starts.
+PROJECT_RESERVED = "/\\#?%:"
+RUN_ID_RESERVED = ":;,#?/'"
+TAG_LENGTH = 64  # wandb rejects longer tags (LeRobot's cfg_to_group truncates them the same way)
+
+
+def _installed(module: str) -> None:
+    """Checked when the config is made: a missing package is found before the run, not at its first evaluation."""
+    if importlib.util.find_spec(module) is None:
+        raise FieldError("enable", True, f"false unless {module} is installed (pip install 'lerobot-dfx[tracking]')")
+
+
+@dataclass
+class WandBConfig:
+    """LeRobot's `lerobot.configs.default.WandBConfig` fields (so `--wandb.*` reads as in `lerobot-train`), with
+    checks. Mirrored, not imported: lerobot.configs.default pulls in torchvision, ~6 s at every CLI start. No
+    `disable_artifact`: a finetune run uploads no checkpoint artifacts."""
+
+    enable: bool = False
+    project: str = "lerobot-dfx"
+    entity: str | None = None
+    notes: str | None = None
+    # The W&B run to log into; null: a new run, or on --resume=true the run's own (kept in its checkpoint).
+    run_id: str | None = None
+    # 'online', 'offline' (run files only, `wandb sync <run>/wandb/offline-run-*` uploads them) or 'disabled';
+    # null: wandb's own choice (WANDB_MODE, else online).
+    mode: str | None = None
+    # Tag the run with its algorithm, exploration, task and seed (as LeRobot tags policy, dataset, env and seed).
+    add_tags: bool = True
+
+    def __post_init__(self):
+        if self.mode is not None:
+            one_of(self, "mode", WANDB_MODES)
+        non_empty(self, "project")
+        require(self, "project", len(self.project) <= 128 and not set(self.project) & set(PROJECT_RESERVED),
+                f"a W&B project name: at most 128 characters, none of {PROJECT_RESERVED}")
+        if self.entity is not None:
+            non_empty(self, "entity")
+        if self.run_id is not None:
+            require(self, "run_id", isinstance(self.run_id, str) and bool(self.run_id)
+                    and self.run_id == self.run_id.strip() and not set(self.run_id) & set(RUN_ID_RESERVED),
+                    f"a W&B run id: not empty, no surrounding spaces, none of {RUN_ID_RESERVED}, or null")
+        if self.enable:
+            _installed("wandb")
+
+
+@dataclass
+class TensorBoardConfig:
+    enable: bool = False
+    # Folder of the event files (default: <run>/tensorboard); `tensorboard --logdir=<it>` shows them.
+    log_dir: str = ""
+
+    def __post_init__(self):
+        not_a_file(self, "log_dir")
+        if self.enable:
+            _installed("tensorboard")
+
+
+def run_trackers(cfg, run_dir: Path, run_config: dict, rows: list[dict], run_id: str) -> Trackers:
+    """The trackers of a finetune run (cfg: a FinetuneConfig); rows: a resumed run's restored rows; run_id: the W&B
+    run id its checkpoint kept ('' for none)."""
+    tags = [f"algo:{cfg.algo}", f"exploration:{cfg.method}", f"task:{cfg.task}", f"seed:{cfg.seed}"]
+    return Trackers(cfg.wandb, cfg.tensorboard, run_dir, run_config, name=run_dir.name, tags=tags,
+                    resume_step=int(rows[-1]["env_steps"]) if rows else None, run_id=run_id or None)
+
+
+def scalars(row: dict) -> dict[str, float]:
+    """The numeric columns of a metrics row (what both trackers can plot)."""
+    return {k: v for k, v in row.items() if isinstance(v, int | float)}
+
+
+class Trackers:
+    """The enabled trackers of one run (none: every method returns at once).
+
+    resume_step: the env steps of the last row a resumed run restored (rows after it are made again); run_id: the
+    W&B run to continue. `wandb_run_id` is the W&B run's id once started (the trainer checkpoints it)."""
+
+    def __init__(self, wandb_cfg: WandBConfig, tb_cfg: TensorBoardConfig, run_dir: Path, run_config: dict, *,
+                 name: str, tags: list[str], resume_step: int | None = None, run_id: str | None = None):
+        self.wandb = self.writer = None
+        self.wandb_run_id = run_id
+        if wandb_cfg.enable:
+            self.wandb = start_wandb(wandb_cfg, run_dir, run_config, name=name, tags=tags,
+                                     run_id=wandb_cfg.run_id or run_id, resumed=resume_step is not None)
+            self.wandb_run_id = self.wandb.id
+        if tb_cfg.enable:
+            from torch.utils.tensorboard import SummaryWriter
+
+            folder = Path(tb_cfg.log_dir).expanduser() if tb_cfg.log_dir else run_dir / "tensorboard"
+            # purge_step: TensorBoard hides the crashed run's events from this step on (the resumed run remakes them)
+            self.writer = SummaryWriter(str(folder), purge_step=None if resume_step is None else resume_step + 1)
+
+    def log(self, row: dict) -> None:
+        values, step = scalars(row), int(row["env_steps"])
+        if self.wandb is not None:
+            self.wandb.log(values, step=step)
+        if self.writer is not None:
+            for key, value in values.items():
+                self.writer.add_scalar(key, value, global_step=step)
+            self.writer.flush()  # evaluations are minutes apart: the curves are current in TensorBoard at once
+
+    def close(self, failed: bool = False) -> None:
+        if self.wandb is not None:
+            self.wandb.finish(exit_code=1 if failed else 0)
+            self.wandb = None
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def start_wandb(cfg: WandBConfig, run_dir: Path, run_config: dict, *, name: str, tags: list[str],
+                run_id: str | None, resumed: bool):
+    """wandb.init as LeRobot's WandBLogger calls it: the run folder as dir, the config, resume='allow' with the
+    kept id (a run resumed offline, or that never reached the server, is created rather than refused)."""
+    import wandb
+
+    try:
+        run = wandb.init(
+            id=run_id, project=cfg.project, entity=cfg.entity, name=name, notes=cfg.notes,
+            tags=[t[:TAG_LENGTH] for t in tags] if cfg.add_tags else None, dir=str(run_dir), config=run_config,
+            job_type="finetune", resume="allow" if (resumed or run_id) else None, mode=cfg.mode, save_code=False,
+            # console='off': no wrapping of the process's stdout/stderr (tqdm's bars, the CLI's own output)
+            settings=wandb.Settings(silent=True, console="off"),
+        )
+    except wandb.errors.Error as err:  # no login, an unknown entity, no network: one line, not wandb's traceback
+        raise ConfigError(f"--wandb: W&B could not start the run ({err}); log in (`wandb login` or WANDB_API_KEY), "
+                          "or pass --wandb.mode=offline") from None
+    if run.offline:
+        log.info("W&B run %s, offline: upload it with `wandb sync %s`", run.id, Path(run.dir).parent)
+    elif not run.disabled:
+        log.info("W&B run %s: %s", run.id, run.url)
+    return run
