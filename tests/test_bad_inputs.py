@@ -519,6 +519,16 @@ FIELD_CASES = [
      [r"^--revision='': must be a branch name, or null for the default branch$"]),
     ("push_empty_commit_message", "push", ["--folder={folder}", "--repo_id=user/run", "--commit_message="],
      [r"^--commit_message='': must be a non-empty string$"]),
+    # WandBConfig, TensorBoardConfig (--wandb.*, --tensorboard.*; lerobot_dfx/rl/tracking.py)
+    ("wandb_unknown_mode", FI, ["--wandb.mode=bogus"], [r"^--wandb\.mode='bogus': must be one of 'online', 'offline', 'disabled'$"]),
+    ("wandb_empty_project", FI, ["--wandb.project="], [r"^--wandb\.project='': must be a non-empty string$"]),
+    ("wandb_project_with_a_slash", FI, ["--wandb.project=me/proj"],
+     [r"^--wandb\.project='me/proj': must be a W&B project name: at most 128 characters, none of /\\#\?%:$"]),
+    ("wandb_empty_entity", FI, ["--wandb.entity="], [r"^--wandb\.entity='': must be a non-empty string$"]),
+    ("wandb_run_id_with_a_slash", FI, ["--wandb.run_id=a/b"],
+     [r"^--wandb\.run_id='a/b': must be a W&B run id: not empty, no surrounding spaces, none of :;,#\?/', or null$"]),
+    ("tensorboard_log_dir_is_a_file", FI, ["--tensorboard.log_dir={file}"],
+     [r"^--tensorboard\.log_dir='.*a_file\.txt': must be a folder to write into, not an existing file$"]),
 ]
 # Where each command writes, pointed at {out} so that "nothing was written" is checkable.
 OUTPUT_ARGS = {"finetune": [], "eval": ["--episodes=1", "--n_envs=1", "--output={out}/eval.json"],
@@ -592,6 +602,11 @@ def test_every_default_passes_the_field_checks():
         cls()
     for mode in ("off", "spawn", "connect", "save"):
         RerunConfig(mode=mode)
+    from lerobot_dfx.rl.tracking import TensorBoardConfig, WandBConfig
+
+    for mode in (None, "online", "offline", "disabled"):  # enabled: wandb and tensorboard are installed (tracking extra)
+        WandBConfig(enable=True, mode=mode, entity="me", run_id="run-2_a", notes="")
+    TensorBoardConfig(enable=True, log_dir="")
     PretrainConfig().model.__class__(type="flow", num_inference_steps=50)  # flow: no DDIM schedule to exceed
     ResFiTConfig(layers=0, gradient_steps=0, offline_fraction=0.0, exploration_std=0.0, gamma=1.0, tau=1.0)
     assert ResFiTConfig().validate() == [] and ExplorerConfig().validate() == []
