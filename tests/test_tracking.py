@@ -6,6 +6,7 @@ run; nothing of the W&B key is written anywhere."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -110,6 +111,22 @@ def test_no_file_the_run_writes_holds_the_wandb_key(tracked_run):
     files = [p for p in tracked_run.root.rglob("*") if p.is_file()]
     assert any(p.suffix == ".wandb" for p in files)
     assert not [p for p in files if FAKE_KEY.encode() in p.read_bytes()]
+
+
+def test_push_leaves_the_trackers_files_out(tracked_run, tmp_path):
+    """W&B's run metadata (host, user, command line) and the event files stay local: `lerobot-dfx push` and
+    --push_to_hub upload the policy, its metrics and its card only."""
+    from lerobot_dfx.hub.push import files_to_upload
+
+    run = tmp_path / "run"
+    shutil.copytree(tracked_run.dir, run)
+    # an online W&B run also writes these JSON files next to what the offline run wrote
+    files = next((run / "wandb").glob("offline-run-*")) / "files"
+    for name in ("wandb-metadata.json", "wandb-summary.json"):
+        (files / name).write_text("{}")
+    uploaded = files_to_upload(run)
+    assert "config.json" in uploaded and "metrics.jsonl" in uploaded
+    assert not [p for p in uploaded if p.startswith(("wandb/", "tensorboard/"))]
 
 
 def test_a_resumed_tensorboard_log_hides_the_rows_logged_after_the_checkpoint(tmp_path):

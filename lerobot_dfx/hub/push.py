@@ -21,7 +21,9 @@ from lerobot_dfx.validation import non_empty, require
 log = logging.getLogger(__name__)
 
 ALLOW_PATTERNS = ["*.json", "*.safetensors", "*.md", "*.png", "*.jsonl", "*.csv"]
-IGNORE_PATTERNS = ["*.tmp", ".cache/*", "*/.cache/*", ".git/*", "*.log", "checkpoints/*", "shards/*"]  # resume state stays local
+# Resume state stays local, and so do the trackers' files (W&B's run metadata names the host, the user, the command).
+IGNORE_PATTERNS = ["*.tmp", ".cache/*", "*/.cache/*", ".git/*", "*.log", "checkpoints/*", "shards/*", "wandb/*",
+                   "tensorboard/*"]
 TOKEN_HELP = ("log in with `hf auth login` (or set HF_TOKEN=<token>) using a token with write access from "
               "https://huggingface.co/settings/tokens")
 
