@@ -5,7 +5,8 @@ Both get every metrics row as it is written to metrics.jsonl: its numeric column
 step = env_steps; W&B also gets the run config (run_config.json). W&B writes its run files under <run>/wandb/ and
 TensorBoard its event files under <run>/tensorboard/. A resumed run (`--resume=true`) continues the same W&B run:
 its id is kept in the checkpoint (and `--wandb.run_id` picks one); TensorBoard hides the events that the crashed run
-logged after the checkpoint (SummaryWriter's purge_step), since the resumed run makes those rows again.
+logged after the checkpoint (SummaryWriter's purge_step), since the resumed run makes those rows again; W&B keeps
+the first values it got for those steps (a W&B run's steps only go forward).
 
 Neither library is imported unless enabled: they cost seconds to import, and they are an optional extra
 (`pip install 'lerobot-dfx[tracking]'`). Nothing secret is logged: W&B reads its key from `wandb login` or
