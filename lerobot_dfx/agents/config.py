@@ -26,13 +26,14 @@ def algorithms() -> tuple[str, ...]:
     return tuple(AlgorithmConfig.get_known_choices())
 
 
-def make_agent(cfg: AlgorithmConfig, dims: dict):
-    """The agent of an algorithm config for a base of dims (obs_dim, noise_shape, chunk_dim: see agent_dims)."""
+def make_agent(cfg: AlgorithmConfig, dims: dict, device=None):
+    """The agent of an algorithm config for a base of dims (obs_dim, noise_shape, chunk_dim: see agent_dims), on
+    `device` (None: the CPU)."""
     from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
     from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
 
     if isinstance(cfg, DSRLConfig):
-        return DSRLNAAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], cfg)
+        return DSRLNAAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], cfg, device)
     if isinstance(cfg, ResFiTConfig):
-        return ResFiTAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], cfg)
+        return ResFiTAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], cfg, device)
     raise TypeError(f"no agent for {type(cfg).__name__}")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from lerobot_dfx.devices import randn
 from lerobot_dfx.rl.buffer import DISTILL_FIELDS
 
 __all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs"]
@@ -29,7 +30,7 @@ def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int],
                        generator: torch.Generator | None = None) -> dict[str, Tensor]:
     """For observation features s [n, C]: {"distill_noise": w [n, H*A] ~ N(0, I) (unclipped, noise_shape (H, A)),
     "distill_chunk": pi_dp(s, w) [n, n_act*A]} in one batched base call."""
-    w = torch.randn((s.shape[0], *noise_shape), generator=generator, device=s.device)
+    w = randn((s.shape[0], *noise_shape), generator, s.device)
     a = base.sample_conditioned(s, w)
     return {"distill_noise": w.flatten(1), "distill_chunk": a.flatten(1)}
 

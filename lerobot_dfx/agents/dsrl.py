@@ -46,6 +46,7 @@ from torch import Tensor, nn
 from lerobot_dfx.agents.config import AlgorithmConfig
 from lerobot_dfx.agents.distillation import distillation_pairs, has_pairs
 from lerobot_dfx.agents.networks import ACTIVATIONS, EnsembleMLP, mlp
+from lerobot_dfx.devices import module_device, randn, randperm
 from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
 from lerobot_dfx.validation import at_least, finite, in_range, one_of, positive
 
@@ -184,7 +185,7 @@ class NoiseActor(nn.Module):
         mu, log_std = self._dist(s)
         if num_samples is not None:
             mu, log_std = mu.unsqueeze(1).expand(-1, num_samples, -1), log_std.unsqueeze(1).expand(-1, num_samples, -1)
-        eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+        eps = randn(mu.shape, generator, mu.device, mu.dtype)
         u = mu + log_std.exp() * eps
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         # log pi of w / b = tanh(u) (no D ln b, see the module docstring): log |d tanh/du| = log(1 - tanh(u)^2),
@@ -197,7 +198,7 @@ class NoiseActor(nn.Module):
 
 
 class DSRLNAAgent(nn.Module):
-    def __init__(self, obs_dim: int, noise_shape: tuple[int, int], chunk_dim: int, cfg: DSRLConfig):
+    def __init__(self, obs_dim: int, noise_shape: tuple[int, int], chunk_dim: int, cfg: DSRLConfig, device=None):
         super().__init__()
         self.cfg = cfg
         self.noise_shape, self.chunk_dim = tuple(noise_shape), chunk_dim
@@ -208,11 +209,18 @@ class DSRLNAAgent(nn.Module):
         self.q_action_target = copy.deepcopy(self.q_action).requires_grad_(False)
         self.q_noise = EnsembleMLP(cfg.ensemble_size, obs_dim + noise_dim, cfg.hidden, cfg.layers, cfg.activation)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature)))
+        # Initialized on the CPU (a GPU run starts from a CPU run's weights), moved before the optimizers are made.
+        self.to(device)
         # fused: one kernel per step instead of ~10 per parameter tensor (same math; ~25% of a critic step on CPU)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, fused=True)
         self.q_action_optim = torch.optim.Adam(self.q_action.parameters(), lr=cfg.lr, fused=True)
         self.q_noise_optim = torch.optim.Adam(self.q_noise.parameters(), lr=cfg.lr, fused=True)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=cfg.lr, fused=True)
+
+    @property
+    def device(self) -> torch.device:
+        """Where the networks live (make_agent's device: the base's); every tensor the agent makes goes there."""
+        return module_device(self)
 
     # ---- acting ----------------------------------------------------------------------------------------------
     def action_values(self, s: Tensor, a: Tensor) -> Tensor:
@@ -256,7 +264,7 @@ class DSRLNAAgent(nn.Module):
     def _min_heads(self, q: Tensor, generator: torch.Generator | None) -> Tensor:
         """min over the target heads: all K, or target_heads of them drawn at random."""
         if 0 < self.cfg.target_heads < q.shape[-1]:
-            q = q[:, torch.randperm(q.shape[-1], generator=generator)[: self.cfg.target_heads]]
+            q = q[:, randperm(q.shape[-1], generator, q.device)[: self.cfg.target_heads]]
         return q.amin(-1)
 
     @torch.no_grad()
@@ -278,7 +286,7 @@ class DSRLNAAgent(nn.Module):
     def bootstrap_chunks(self, s_next: Tensor, w_next: Tensor, not_terminal: Tensor, base) -> Tensor:
         """a' = pi_dp(s', w') [B, n_act*A], through the base only for the rows that bootstrap (terminal rows: 0,
         the TD target multiplies their bootstrap by 0)."""
-        a_next = torch.zeros(s_next.shape[0], self.chunk_dim)
+        a_next = torch.zeros(s_next.shape[0], self.chunk_dim, device=s_next.device)
         rows = not_terminal.nonzero().squeeze(-1)
         if len(rows):
             a_next[rows] = base.sample_conditioned(s_next[rows], w_next[rows].reshape(-1, *self.noise_shape)).flatten(1)
@@ -351,8 +359,8 @@ class DSRLNAAgent(nn.Module):
         s, w, a = self._distillation_inputs(batches, base, generator)
         with torch.no_grad():
             targets = self.action_values(s, a)
-        loss = torch.tensor(float("nan"))
-        for rows in torch.arange(len(s)).split([len(b["obs"]) for b in batches]):
+        loss = torch.tensor(float("nan"), device=s.device)
+        for rows in torch.arange(len(s), device=s.device).split([len(b["obs"]) for b in batches]):
             loss = (self.q_noise(torch.cat([s[rows], w[rows]], -1)) - targets[rows]).pow(2).mean(0).sum()
             self.q_noise_optim.zero_grad(set_to_none=True)
             loss.backward()
@@ -403,7 +411,7 @@ class DSRLNAAgent(nn.Module):
         steps, n = cfg.noise_critic_steps, s.shape[0]
         with torch.no_grad():
             w_next, logp_next = self.actor(s_next, generator=generator)
-            w0 = torch.randn((steps, n, *self.noise_shape), generator=generator)
+            w0 = randn((steps, n, *self.noise_shape), generator, s.device)
             conds = torch.cat([s_next, s.repeat(steps, 1)])
             noises = torch.cat([w_next.reshape(-1, *self.noise_shape), w0.reshape(-1, *self.noise_shape)])
             chunks = base.sample_conditioned(conds, noises).flatten(1)

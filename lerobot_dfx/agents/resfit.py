@@ -25,6 +25,7 @@ from torch import Tensor, nn
 
 from lerobot_dfx.agents.config import AlgorithmConfig
 from lerobot_dfx.agents.networks import ACTIVATIONS, EnsembleMLP, mlp
+from lerobot_dfx.devices import module_device, randn, randperm
 from lerobot_dfx.exploration.scoring import CandidateSpec
 from lerobot_dfx.validation import (
     FieldError,
@@ -123,7 +124,7 @@ class ResidualActor(nn.Module):
 
 
 class ResFiTAgent(nn.Module):
-    def __init__(self, obs_dim: int, noise_shape: tuple[int, int], chunk_dim: int, cfg: ResFiTConfig):
+    def __init__(self, obs_dim: int, noise_shape: tuple[int, int], chunk_dim: int, cfg: ResFiTConfig, device=None):
         super().__init__()
         self.cfg = cfg
         self.noise_shape = tuple(noise_shape)
@@ -132,9 +133,16 @@ class ResFiTAgent(nn.Module):
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic = EnsembleMLP(cfg.ensemble_size, obs_dim + chunk_dim, cfg.hidden, cfg.layers, cfg.activation)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+        # Initialized on the CPU (a GPU run starts from a CPU run's weights), moved before the optimizers are made.
+        self.to(device)
         self.actor_optim = torch.optim.AdamW(self.actor.parameters(), lr=cfg.actor_lr, weight_decay=cfg.weight_decay)
         self.critic_optim = torch.optim.AdamW(self.critic.parameters(), lr=cfg.critic_lr, weight_decay=cfg.weight_decay)
-        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+
+    @property
+    def device(self) -> torch.device:
+        """Where the networks live (make_agent's device: the base's); every tensor the agent makes goes there."""
+        return module_device(self)
 
     # ---- acting ----------------------------------------------------------------------------------------------
     def action_values(self, s: Tensor, a: Tensor) -> Tensor:
@@ -146,7 +154,7 @@ class ResFiTAgent(nn.Module):
         """clip(a_base + pi(s, a_base) [+ N(0, std)], -1, 1) for flattened chunks a_base [B, n*A]."""
         residual = self.actor(s, a_base)
         if exploration_std > 0:
-            residual = residual + exploration_std * torch.randn(residual.shape, generator=generator)
+            residual = residual + exploration_std * randn(residual.shape, generator, residual.device)
         return (a_base + residual).clamp(-1.0, 1.0)
 
     @torch.no_grad()
@@ -155,7 +163,7 @@ class ResFiTAgent(nn.Module):
         own sample, the M - p others with the residual and exploration noise. Returns noises [n, M, H, A] and
         chunks [n, M, n_act, A]."""
         n = s.shape[0]
-        noises = torch.randn((n, spec.m, *self.noise_shape), generator=generator)
+        noises = randn((n, spec.m, *self.noise_shape), generator, s.device)
         base_chunks = base.sample_conditioned(s, noises)  # [n, M, n_act, A]
         chunks = base_chunks.clone()
         k = spec.m - spec.p
@@ -171,7 +179,7 @@ class ResFiTAgent(nn.Module):
                      mode: str = "deterministic") -> Tensor:
         """Exploration off: a_base (w ~ N(0, I)) plus the residual ('deterministic': no noise on the residual, the
         reference's evaluation; 'stochastic': with the actor's exploration noise). [B, n_act, A]."""
-        noise = torch.randn((s.shape[0], *self.noise_shape), generator=generator)
+        noise = randn((s.shape[0], *self.noise_shape), generator, s.device)
         a_base = base.sample_conditioned(s, noise)
         std = self.cfg.exploration_std if mode == "stochastic" else 0.0
         return self.residual_chunk(s, a_base.flatten(1), std, generator).reshape(a_base.shape)
@@ -183,11 +191,11 @@ class ResFiTAgent(nn.Module):
         """y = R^(n) + gamma^n (1 - terminal) min over a random pair of target heads; `discount` holds
         gamma^n (1 - terminal) per row."""
         cfg = self.cfg
-        eps = (cfg.target_noise_std * torch.randn(a_base_next.shape, generator=generator)).clamp(
+        eps = (cfg.target_noise_std * randn(a_base_next.shape, generator, a_base_next.device)).clamp(
             -cfg.target_noise_clip, cfg.target_noise_clip)
         a_next = (a_base_next + self.actor_target(s_next, a_base_next) + eps).clamp(-1.0, 1.0)
         q_next = self.critic_target(torch.cat([s_next, a_next], -1))
-        pair = torch.randperm(q_next.shape[-1], generator=generator)[:2]
+        pair = randperm(q_next.shape[-1], generator, q_next.device)[:2]
         return reward + discount * q_next[:, pair].amin(-1)
 
     def update(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict[str, float]:
@@ -197,7 +205,7 @@ class ResFiTAgent(nn.Module):
         b = s.shape[0]
         # The base's chunks at s' (TD target) and at s (actor) in one batched call.
         with torch.no_grad():
-            noise = torch.randn((2 * b, *self.noise_shape), generator=generator)
+            noise = randn((2 * b, *self.noise_shape), generator, s.device)
             base_chunks = base.sample_conditioned(torch.cat([s_next, s]), noise).flatten(1)
             a_base_next, a_base = base_chunks[:b], base_chunks[b:]
 
