@@ -16,29 +16,35 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from lerobot_dfx.devices import CPU, randint
+
 FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed", "nsteps")
 DISTILL_FIELDS = ("distill_noise", "distill_chunk")
 
 
 class ReplayBuffer:
-    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: bool = False):
+    def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: bool = False,
+                 device: torch.device | str = CPU):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
         self.capacity = capacity
+        # The rows live on the learner's device (the base's): a sampled batch needs no copy, and the paper-sized
+        # 1M-row buffers (a few GB) fit a GPU. state_dict() hands out CPU copies for the checkpoints.
+        self.device = device = torch.device(device)
         self.data = {
-            "obs": torch.zeros(capacity, obs_dim),
-            "noise": torch.zeros(capacity, noise_dim),
-            "chunk": torch.zeros(capacity, chunk_dim),
-            "reward": torch.zeros(capacity),
-            "next_obs": torch.zeros(capacity, obs_dim),
-            "terminal": torch.zeros(capacity, dtype=torch.bool),
-            "truncated": torch.zeros(capacity, dtype=torch.bool),
-            "executed": torch.zeros(capacity, dtype=torch.long),
-            "nsteps": torch.ones(capacity, dtype=torch.long),
+            "obs": torch.zeros(capacity, obs_dim, device=device),
+            "noise": torch.zeros(capacity, noise_dim, device=device),
+            "chunk": torch.zeros(capacity, chunk_dim, device=device),
+            "reward": torch.zeros(capacity, device=device),
+            "next_obs": torch.zeros(capacity, obs_dim, device=device),
+            "terminal": torch.zeros(capacity, dtype=torch.bool, device=device),
+            "truncated": torch.zeros(capacity, dtype=torch.bool, device=device),
+            "executed": torch.zeros(capacity, dtype=torch.long, device=device),
+            "nsteps": torch.ones(capacity, dtype=torch.long, device=device),
         }
         if distill_pairs:
-            self.data["distill_noise"] = torch.zeros(capacity, noise_dim)
-            self.data["distill_chunk"] = torch.zeros(capacity, chunk_dim)
+            self.data["distill_noise"] = torch.zeros(capacity, noise_dim, device=device)
+            self.data["distill_chunk"] = torch.zeros(capacity, chunk_dim, device=device)
         self.fields = FIELDS + (DISTILL_FIELDS if distill_pairs else ())
         self.size = 0
         self.ptr = 0
@@ -52,17 +58,19 @@ class ReplayBuffer:
         if missing:
             raise ValueError(f"transition is missing fields {sorted(missing)}")
         n = rows["reward"].shape[0]
-        idx = (self.ptr + torch.arange(n)) % self.capacity
+        idx = (self.ptr + torch.arange(n, device=self.device)) % self.capacity
         for key in self.fields:
-            self.data[key][idx] = rows[key].reshape(n, *self.data[key].shape[1:]).to(self.data[key].dtype)
+            self.data[key][idx] = rows[key].reshape(n, *self.data[key].shape[1:]).to(self.device, self.data[key].dtype)
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.capacity, self.size + n)
 
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
-        idx = torch.randint(self.size, (batch_size,), generator=generator)
+        idx = randint(self.size, (batch_size,), generator, self.device)
         return {k: v[idx] for k, v in self.data.items()}
 
     def state_dict(self) -> dict[str, Tensor]:
-        return {**{k: v[: self.size].clone() for k, v in self.data.items()}, "ptr": torch.tensor(self.ptr)}
+        """The first `size` rows of every field and the write pointer, as CPU tensors (for the checkpoints)."""
+        return {**{k: v[: self.size].to(CPU, copy=True) for k, v in self.data.items()},
+                "ptr": torch.tensor(self.ptr, device=CPU)}

@@ -101,8 +101,8 @@ class FleetCollector:
         self.history.reset(obs)
         n, chunk = self.n, self.base.n_action_steps
         self.obs_feat = self.base.condition(self.history.get())  # [N, C]; rows are overwritten at each decision
-        self.noise = torch.zeros(n, *self.base.noise_shape)
-        self.chunk = torch.zeros(n, chunk, self.base.action_dim)
+        self.noise = torch.zeros(n, *self.base.noise_shape, device=self.base.device)
+        self.chunk = torch.zeros(n, chunk, self.base.action_dim, device=self.base.device)
         self.env_chunk = np.zeros((n, chunk, self.base.action_dim), dtype=np.float32)
         self.step_in_chunk = np.full(n, chunk)  # every agent needs a decision
         self.reward_acc = np.zeros(n)
@@ -124,13 +124,13 @@ class FleetCollector:
         terms, q = None, None
         if self.scorer is not None:
             terms, q = self._score(scored, s, chunks)
-        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long)  # the deciding rows of `scored`
+        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long, device=s.device)  # deciding rows
         s, noises, chunks = s[pos], noises[pos], chunks[pos]
         if terms is not None:
             terms, q = terms.rows(pos), q[pos]
             chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
         else:
-            chosen = torch.zeros(len(agents), dtype=torch.long)
+            chosen = torch.zeros(len(agents), dtype=torch.long, device=s.device)
         return self._execute(agents, s, noises, chunks, chosen, terms, q) if len(agents) else None
 
     def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
@@ -149,14 +149,14 @@ class FleetCollector:
 
     def _execute(self, agents, s, noises, chunks, chosen, terms, q) -> Decision:
         """The deciding agents start their chosen chunks."""
-        rows, spec, base = torch.arange(len(agents)), self.spec, self.base
+        rows, spec, base = torch.arange(len(agents), device=s.device), self.spec, self.base
         self.obs_feat[agents] = s
         self.noise[agents] = noises[rows, chosen]
         self.chunk[agents] = chunks[rows, chosen]
         self.env_chunk[agents] = base.to_env_action(chunks[rows, chosen]).cpu().numpy()
         self.step_in_chunk[agents] = 0
         self.reward_acc[agents] = 0.0
-        is_bcsr = spec.bcsr_mask()
+        is_bcsr = spec.bcsr_mask(chosen.device)
         self.stats.decisions += len(agents)
         self.stats.bcsr_chosen += int(is_bcsr[chosen].sum())
         self.stats.chosen_index_sum += int(chosen.sum())
@@ -170,7 +170,7 @@ class FleetCollector:
         """Whether any agent of the fleet (every shard of this rank's cluster) decides at this env step."""
         if self.ctx is None:
             return local > 0
-        total = self.ctx.all_reduce_sum(torch.tensor([float(local)], dtype=torch.float64),
+        total = self.ctx.all_reduce_sum(torch.tensor([float(local)], dtype=torch.float64, device=self.ctx.device),
                                         group=self.ctx.cluster_group)
         return total.item() > 0
 
@@ -205,17 +205,18 @@ class FleetCollector:
                         next_obs[k][i] = info["final_obs"][i][k]
             next_hist = self.history.peek(next_obs)
             s_next = self.base.condition({k: v[finished] for k, v in next_hist.items()})
+            dev = s_next.device  # the replay rows are the learner's: on the base's device
             rows = {
                 "obs": self.obs_feat[finished].clone(),
                 "noise": self.noise[finished].flatten(1).clone(),
                 "chunk": self.chunk[finished].flatten(1).clone(),
-                "reward": torch.as_tensor(self.reward_acc[finished], dtype=torch.float32),
+                "reward": torch.as_tensor(self.reward_acc[finished], dtype=torch.float32, device=dev),
                 "next_obs": s_next,
-                "terminal": torch.as_tensor(terminated[finished]),
-                "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished]),
-                "executed": torch.as_tensor(self.step_in_chunk[finished].copy()),
-                "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.rl.nstep)
-                "agent": torch.as_tensor(finished),
+                "terminal": torch.as_tensor(terminated[finished], device=dev),
+                "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished], device=dev),
+                "executed": torch.as_tensor(self.step_in_chunk[finished].copy(), device=dev),
+                "nsteps": torch.ones(len(finished), dtype=torch.long, device=dev),  # decisions per row (rl.nstep)
+                "agent": torch.as_tensor(finished, device=dev),
             }
             if self.explorer is not None:
                 self.explorer.observe(finished, rows, {k: v[finished] for k, v in next_obs.items()})

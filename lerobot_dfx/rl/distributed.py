@@ -222,7 +222,7 @@ def share_learner_(agent: nn.Module, ctx: DistributedContext) -> None:
 
 def agreed(ctx, ok: bool, what: str) -> None:
     """Every shard learns whether all shards passed a check, so none waits for a shard that gave up."""
-    flags = ctx.all_reduce_sum(torch.tensor([float(ok)], dtype=torch.float64))
+    flags = ctx.all_reduce_sum(torch.tensor([float(ok)], dtype=torch.float64, device=ctx.device))
     if ok and int(flags.item()) < ctx.world_size:
         raise ConfigError(f"rank {ctx.rank}: another shard failed {what}; see rank 0's error")
 

@@ -41,7 +41,7 @@ class NStepAccumulator:
                 p["nsteps"] = p["nsteps"] + 1
                 p["next_obs"], p["terminal"], p["truncated"] = row["next_obs"], row["terminal"], row["truncated"]
             queue.append({**{k: row[k] for k in PASSTHROUGH}, "reward": row["reward"].clone(),
-                          "nsteps": torch.tensor(1), "next_obs": row["next_obs"], "terminal": row["terminal"],
+                          "nsteps": torch.ones_like(row["nsteps"]), "next_obs": row["next_obs"], "terminal": row["terminal"],
                           "truncated": row["truncated"], "agent": row["agent"]})
             while queue and queue[0]["nsteps"] >= self.n:
                 done_rows.append(queue.popleft())

@@ -69,6 +69,7 @@ def demo_replay(dataset, base, n_step: int, gamma: float) -> ReplayBuffer:
     if rows is None:
         raise DatasetError(f"demo dataset {dataset.root} gives no transitions")
     rows.pop("agent")
-    buffer = ReplayBuffer(len(rows["reward"]), rows["obs"].shape[1], rows["noise"].shape[1], rows["chunk"].shape[1])
+    buffer = ReplayBuffer(len(rows["reward"]), rows["obs"].shape[1], rows["noise"].shape[1], rows["chunk"].shape[1],
+                          device=base.device)  # mixed into the online batches on the learner's device
     buffer.add(**rows)
     return buffer

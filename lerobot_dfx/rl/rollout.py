@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from lerobot_dfx.devices import randn
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.utils import wilson_interval
 
@@ -32,11 +33,11 @@ class BasePolicy:
     def __init__(self, base: FrozenBase, seed: int = 0):
         self.base = base
         self.n_obs_steps = base.n_obs_steps
-        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)
 
     def act(self, observation):
         batch = next(iter(observation.values())).shape[0]
-        noise = torch.randn((batch, *self.base.noise_shape), generator=self.generator)
+        noise = randn((batch, *self.base.noise_shape), self.generator, self.base.device)
         return self.base.to_env_action(self.base.sample(observation, noise)).cpu().numpy()
 
 

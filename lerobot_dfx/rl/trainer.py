@@ -108,11 +108,11 @@ class Trainer:
         self.eval_venv = self._make_eval_venv() if self.main else None
         self.base.check_compatible(*env_feature_shapes(self.venv))
         self.dims = dims = agent_dims(self.base)
-        self.agent = make_agent(cfg.algorithm, dims)
+        self.agent = make_agent(cfg.algorithm, dims, device=self.base.device)  # the learner lives on --device
         # DSRL-NA's distill_source='stored': each row carries a distillation pair made once when it is stored.
         self.store_pairs = getattr(cfg.algorithm, "distill_source", "base") == "stored"
         self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
-                                   dims["chunk_dim"], distill_pairs=self.store_pairs)
+                                   dims["chunk_dim"], distill_pairs=self.store_pairs, device=self.base.device)
         # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
         self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
         self.offline = load_demo_replay(cfg, self.base) if cfg.uses_demos() else None
@@ -124,7 +124,7 @@ class Trainer:
 
         cfg = self.cfg
         self.explorer = make_explorer(cfg.exploration.interest, cfg.explorer, self.dims, cfg.n_envs,
-                                      self.venv.single_observation_space)
+                                      self.venv.single_observation_space, device=self.base.device)
         if self.world > 1:  # synchronous data-parallel learning: one agent, averaged gradients (docs/distributed.md)
             from lerobot_dfx.rl.distributed import share_learner_
 
@@ -207,7 +207,8 @@ class Trainer:
             self.buffer.add(**rows)
         buffered = len(self.buffer)
         if self.world > 1:
-            totals = self.ctx.all_reduce_sum(torch.tensor([decisions, buffered], dtype=torch.float64))
+            totals = self.ctx.all_reduce_sum(torch.tensor([decisions, buffered], dtype=torch.float64,
+                                                          device=self.ctx.device))
             decisions, buffered = (int(x) for x in totals)
         return decisions, buffered
 
