@@ -31,7 +31,7 @@ from lerobot_dfx.exploration.scoring import ExplorationTerms, interest_terms, va
 
 class E3BExplorer(nn.Module):
     def __init__(self, cfg: ExplorerConfig, obs_dim: int, chunk_dim: int, n_agents: int,
-                 encoder: FrozenImageEncoder | None = None):
+                 encoder: FrozenImageEncoder | None = None, device=None):
         super().__init__()
         self.cfg, self.encoder = cfg, encoder
         self.learned = encoder is None
@@ -43,12 +43,14 @@ class E3BExplorer(nn.Module):
             x_dim = z_dim = encoder.dim
             self.phi = nn.Identity()
         self.dynamics = mlp(z_dim + chunk_dim, cfg.hidden, z_dim, cfg.layers, "relu")
-        self.optim = torch.optim.Adam([p for p in self.parameters() if p.requires_grad], lr=cfg.lr)
-        self.memory = TransitionMemory(cfg.memory_capacity)
         self.z_dim = z_dim
         # Per agent: C^-1 of its episode and the input x of its current decision (for the memory row).
         self.register_buffer("c_inv", torch.eye(z_dim).repeat(n_agents, 1, 1) / cfg.ridge)
         self.register_buffer("x", torch.zeros(n_agents, x_dim))
+        # Initialized on the CPU, moved (with C^-1) before the optimizer is made; the memory on the same device.
+        self.to(device)
+        self.optim = torch.optim.Adam([p for p in self.parameters() if p.requires_grad], lr=cfg.lr)
+        self.memory = TransitionMemory(cfg.memory_capacity, self.c_inv.device)
 
     def features(self, s: Tensor, raw_obs: dict) -> Tensor:
         """The input x of phi: the base's observation features (E3B-State) or the frozen encoder's."""
@@ -81,7 +83,7 @@ class E3BExplorer(nn.Module):
         self.memory.add(self.x[agents], rows["chunk"], x_next)
 
     def end_episodes(self, agents) -> None:
-        self.c_inv[agents] = torch.eye(self.z_dim) / self.cfg.ridge
+        self.c_inv[agents] = torch.eye(self.z_dim, device=self.c_inv.device) / self.cfg.ridge
 
     def update(self, generator: torch.Generator | None = None) -> dict[str, float]:
         if len(self.memory) < self.cfg.batch_size:

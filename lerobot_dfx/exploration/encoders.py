@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from lerobot_dfx.devices import CPU
 from lerobot_dfx.errors import ConfigError
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -30,15 +31,16 @@ _HEADS = ("fc", "head", "heads", "classifier")
 class FrozenImageEncoder:
     """raw observations {key: [B, 3, H, W]} -> features [B, D] of a frozen module."""
 
-    def __init__(self, module: nn.Module, image_key: str, image_size: int):
-        self.module = module.eval().requires_grad_(False)
+    def __init__(self, module: nn.Module, image_key: str, image_size: int, device: torch.device | str = CPU):
+        self.device = torch.device(device)
+        self.module = module.eval().requires_grad_(False).to(self.device)
         self.image_key, self.image_size = image_key, image_size
-        self.mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-        self.std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+        self.mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
+        self.std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
 
     @torch.no_grad()
     def __call__(self, raw_obs: dict) -> Tensor:
-        images = torch.as_tensor(np.asarray(raw_obs[self.image_key]), dtype=torch.float32)
+        images = torch.as_tensor(np.asarray(raw_obs[self.image_key]), dtype=torch.float32, device=self.device)
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"{self.image_key}: expected images [B, 3, H, W] in [0, 1], got {tuple(images.shape)}")
         images = torch.nn.functional.interpolate(images, size=(self.image_size, self.image_size), mode="bilinear",
@@ -84,8 +86,8 @@ def load_module(spec: str, weights: str = "") -> nn.Module:
     return module
 
 
-def make_encoder(cfg, observation_space) -> FrozenImageEncoder | None:
-    """None for E3B-State (phi is learned inside E3B), else the frozen image encoder of cfg.encoder."""
+def make_encoder(cfg, observation_space, device: torch.device | str = CPU) -> FrozenImageEncoder | None:
+    """None for E3B-State (phi is learned inside E3B), else the frozen image encoder of cfg.encoder on `device`."""
     if cfg.encoder == "state":
         return None
     keys = [k for k in (observation_space.spaces if observation_space is not None else {}) if k.startswith(IMAGE_PREFIX)]
@@ -94,7 +96,7 @@ def make_encoder(cfg, observation_space) -> FrozenImageEncoder | None:
         raise ConfigError(f"E3B with a frozen image encoder needs the image observation {image_key or '<any>'!r}; "
                           f"the env gives {keys or 'no images'}: add cameras, e.g. --env_kwargs='{{\"cameras\": "
                           "[\"top\"]}' (two_route) or '{\"cameras\": [\"agentview\"]}' (robosuite)")
-    encoder = FrozenImageEncoder(load_module(cfg.encoder, cfg.encoder_weights), image_key, cfg.image_size)
+    encoder = FrozenImageEncoder(load_module(cfg.encoder, cfg.encoder_weights), image_key, cfg.image_size, device)
     probe = np.zeros((1, *observation_space[image_key].shape), dtype=np.float32)
     encoder.dim = encoder({image_key: probe}).shape[-1]  # the embedding size E3B's dynamics model predicts
     return encoder

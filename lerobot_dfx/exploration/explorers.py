@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from lerobot_dfx.devices import CPU, randint
 from lerobot_dfx.exploration.config import INTERESTS
 from lerobot_dfx.exploration.scoring import ExplorationTerms
 from lerobot_dfx.validation import FieldError, at_least, positive, recheck, require
@@ -98,10 +99,11 @@ class CandidateExplorer(Protocol):
 
 class TransitionMemory:
     """A ring buffer of (x, a, x') rows: the explorer's own training data (x may be a frozen encoder's features,
-    which the agent's replay buffer does not hold)."""
+    which the agent's replay buffer does not hold), on the explorer's device (its models train on its batches)."""
 
-    def __init__(self, capacity: int):
+    def __init__(self, capacity: int, device: torch.device | str = CPU):
         self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.device = torch.device(device)
         self.data: dict[str, Tensor] = {}
 
     def __len__(self) -> int:
@@ -110,44 +112,47 @@ class TransitionMemory:
     def add(self, x: Tensor, a: Tensor, x_next: Tensor) -> None:
         rows = {"x": x, "a": a, "x_next": x_next}
         if not self.data:
-            self.data = {k: torch.zeros(self.capacity, v.shape[-1], dtype=v.dtype) for k, v in rows.items()}
-        idx = (self.ptr + torch.arange(len(x))) % self.capacity
+            self.data = {k: torch.zeros(self.capacity, v.shape[-1], dtype=v.dtype, device=self.device)
+                         for k, v in rows.items()}
+        idx = (self.ptr + torch.arange(len(x), device=self.device)) % self.capacity
         for k, v in rows.items():
-            self.data[k][idx] = v.detach().cpu()
+            self.data[k][idx] = v.detach().to(self.device)
         self.ptr = (self.ptr + len(x)) % self.capacity
         self.size = min(self.capacity, self.size + len(x))
 
     def sample(self, batch_size: int, generator: torch.Generator | None = None, heads: int | None = None) -> dict:
         """A batch [B, .] (or one independent batch per ensemble member: [heads, B, .], bootstrapped)."""
         shape = (batch_size,) if heads is None else (heads, batch_size)
-        idx = torch.randint(self.size, shape, generator=generator)
+        idx = randint(self.size, shape, generator, self.device)
         return {k: v[idx] for k, v in self.data.items()}
 
     def state_dict(self) -> dict:
-        return {"size": self.size, "ptr": self.ptr, **{k: v[: self.size].clone() for k, v in self.data.items()}}
+        return {"size": self.size, "ptr": self.ptr, **{k: v[: self.size].to(CPU, copy=True) for k, v in self.data.items()}}
 
     def load_state_dict(self, state: dict) -> None:
         self.size, self.ptr = int(state["size"]), int(state["ptr"])
         self.data = {}
         if self.size:
-            self.data = {k: torch.zeros(self.capacity, state[k].shape[-1], dtype=state[k].dtype)
+            self.data = {k: torch.zeros(self.capacity, state[k].shape[-1], dtype=state[k].dtype, device=self.device)
                          for k in ("x", "a", "x_next")}
             for k in self.data:
                 self.data[k][: self.size] = state[k]
 
 
-def make_explorer(interest: str, cfg: ExplorerConfig, dims: dict, n_agents: int, observation_space=None):
-    """The explorer of `interest` ('e3b' or 'plan2explore'), or None for the ensemble-scored methods."""
+def make_explorer(interest: str, cfg: ExplorerConfig, dims: dict, n_agents: int, observation_space=None,
+                  device: torch.device | str = CPU):
+    """The explorer of `interest` ('e3b' or 'plan2explore') on `device` (the learner's), or None for the
+    ensemble-scored methods."""
     if interest == "ensemble":
         return None
     if interest == "e3b":
         from lerobot_dfx.exploration.e3b import E3BExplorer
         from lerobot_dfx.exploration.encoders import make_encoder
 
-        encoder = make_encoder(cfg, observation_space)
-        return E3BExplorer(cfg, dims["obs_dim"], dims["chunk_dim"], n_agents, encoder)
+        encoder = make_encoder(cfg, observation_space, device)
+        return E3BExplorer(cfg, dims["obs_dim"], dims["chunk_dim"], n_agents, encoder, device)
     if interest == "plan2explore":
         from lerobot_dfx.exploration.plan2explore import Plan2ExploreExplorer
 
-        return Plan2ExploreExplorer(cfg, dims["obs_dim"], dims["chunk_dim"])
+        return Plan2ExploreExplorer(cfg, dims["obs_dim"], dims["chunk_dim"], device)
     raise ValueError(f"exploration.interest must be one of {INTERESTS}, got {interest!r}")

@@ -19,13 +19,13 @@ from lerobot_dfx.exploration.scoring import ExplorationTerms, interest_terms, va
 
 
 class Plan2ExploreExplorer(nn.Module):
-    def __init__(self, cfg: ExplorerConfig, obs_dim: int, chunk_dim: int):
+    def __init__(self, cfg: ExplorerConfig, obs_dim: int, chunk_dim: int, device=None):
         super().__init__()
         self.cfg = cfg
         self.models = EnsembleMLP(cfg.ensemble_size, obs_dim + chunk_dim, cfg.hidden, cfg.layers, "relu",
-                                  out_dim=obs_dim)
+                                  out_dim=obs_dim).to(device)  # initialized on the CPU, moved before the optimizer
         self.optim = torch.optim.Adam(self.models.parameters(), lr=cfg.lr)
-        self.memory = TransitionMemory(cfg.memory_capacity)
+        self.memory = TransitionMemory(cfg.memory_capacity, next(self.models.parameters()).device)
 
     @torch.no_grad()
     def disagreement(self, s, chunks):

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from lerobot_dfx.devices import multinomial, randn
+
 VALUES = ("min", "mean")
 NORMALIZATIONS = ("fleet", "agent", "none")
 SELECTIONS = ("argmax", "sample")
@@ -117,7 +119,7 @@ def select_candidates(
         if temperature <= 0:
             raise ValueError(f"sampling temperature must be > 0, got {temperature}")
         probs = torch.softmax(scores / temperature, dim=-1)
-        return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+        return multinomial(probs, 1, generator).squeeze(-1)
     raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
 
 
@@ -134,9 +136,9 @@ class CandidateSpec:
         if not 0 <= self.p <= self.m:
             raise ValueError(f"the number of BC-SR candidates p must be in [0, M={self.m}], got p={self.p}")
 
-    def bcsr_mask(self) -> Tensor:
-        """[M] bool, True where a candidate is a BC-SR sample (the first p)."""
-        return torch.arange(self.m) < self.p
+    def bcsr_mask(self, device: torch.device | str | None = None) -> Tensor:
+        """[M] bool, True where a candidate is a BC-SR sample (the first p), on `device` (the chosen indices')."""
+        return torch.arange(self.m, device=device) < self.p
 
 
 def propose_noises(actor_noise: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:
@@ -147,5 +149,5 @@ def propose_noises(actor_noise: Tensor, spec: CandidateSpec, generator: torch.Ge
     n = actor_noise.shape[0]
     if actor_noise.shape[1] != spec.m - spec.p:
         raise ValueError(f"expected {spec.m - spec.p} actor noises per agent, got {actor_noise.shape[1]}")
-    bcsr = torch.randn((n, spec.p, *actor_noise.shape[2:]), generator=generator, dtype=actor_noise.dtype)
-    return torch.cat([bcsr.to(actor_noise.device), actor_noise], dim=1)
+    bcsr = randn((n, spec.p, *actor_noise.shape[2:]), generator, actor_noise.device, actor_noise.dtype)
+    return torch.cat([bcsr, actor_noise], dim=1)
