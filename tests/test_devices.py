@@ -5,10 +5,11 @@ What would fail on a GPU: a tensor the learner makes on the CPU (`torch.zeros(n)
 `device="cpu"`) meeting one on the GPU. On a CPU machine both are the CPU, so nothing fails by itself; the checks
 below make those mistakes visible anyway:
 
-* `LearnerDeviceGuard` (a TorchFunctionMode) watches every tensor factory (zeros, randn, arange, as_tensor, ...)
-  and every `Tensor.to` called from the learner's code (lerobot_dfx/agents, rl, exploration, devices.py) while whole
-  tiny finetune runs go through it, and records each call that gives no device (it would follow torch's default
-  device), names one by a string (a device literal: the learner passes torch.device objects, the base's) or makes a
+* `LearnerDeviceGuard` (a TorchFunctionMode) watches every tensor factory (zeros, randn, arange, as_tensor, ...),
+  random draw and `Tensor.to` called from the learner's code (lerobot_dfx/agents, rl, exploration, devices.py) while
+  whole tiny finetune runs go through it, and records each call that gives no device (it would follow torch's
+  default device), names one by a string (a device literal: the learner passes torch.device objects, the base's),
+  draws from a generator other than through lerobot_dfx.devices (a CPU generator cannot draw on a GPU) or makes a
   tensor elsewhere than the configured device.
 * `test_no_device_literals_in_the_learner` forbids "cpu"/"cuda" strings and .cpu()/.cuda() calls in those packages
   (the allow-list says why each exception moves to the CPU on purpose).
@@ -35,6 +36,9 @@ TORCH_DIR = str(Path(torch.__file__).resolve().parent)
 FACTORIES = {torch.zeros, torch.ones, torch.empty, torch.full, torch.arange, torch.linspace, torch.eye, torch.rand,
              torch.randn, torch.randint, torch.randperm, torch.normal, torch.tensor, torch.as_tensor, torch.asarray,
              torch.scalar_tensor, torch.from_numpy}
+# Draws that take a generator but make no new tensor from nothing (the guard checks their generator only).
+DRAWS = {torch.multinomial, torch.bernoulli, torch.poisson, torch.Tensor.normal_, torch.Tensor.uniform_,
+         torch.Tensor.random_, torch.Tensor.bernoulli_, torch.Tensor.exponential_}
 # Learner functions that make CPU tensors on purpose (the runtime guard skips them).
 EXEMPT = {
     ("rl/offline.py", "demo_decision_rows"): "index arithmetic over the demo dataset's frames, once, on the CPU; "
@@ -74,18 +78,23 @@ class LearnerDeviceGuard(TorchFunctionMode):
     def __torch_function__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         out = func(*args, **kwargs)
-        if func in FACTORIES or func is torch.Tensor.to:
-            problem = self._problem(func, args, kwargs, out)
-            where = _learner_frame() if problem else None
-            if where is not None:
+        if func in FACTORIES or func in DRAWS or func is torch.Tensor.to:
+            where = _learner_frame()
+            problem = self._problem(func, args, kwargs, out, where) if where is not None else None
+            if problem is not None:
                 self.violations.append(f"{where}: {problem}")
         return out
 
-    def _problem(self, func, args, kwargs, out) -> str | None:
+    def _problem(self, func, args, kwargs, out, where: str) -> str | None:
         name = getattr(func, "__name__", str(func))
         if func is torch.Tensor.to:
             named = [a for a in (*args[1:], kwargs.get("device")) if isinstance(a, str)]
             return f".to({named[0]!r}): a device named by a string" if named else None
+        if kwargs.get("generator") is not None and not where.startswith("devices.py"):
+            # torch.randn(..., generator=cpu_generator, device=x.device) passes here and raises on a GPU.
+            return f"torch.{name}(generator=...): a CPU generator cannot draw on the GPU, use lerobot_dfx.devices"
+        if func not in FACTORIES:
+            return None
         device = kwargs.get("device")
         if isinstance(device, str):
             return f"torch.{name}(device={device!r}): a device named by a string, not the configured one"
@@ -109,21 +118,24 @@ def run_guarded(args: list[str]) -> None:
 
 # ---- the guard itself ---------------------------------------------------------------------------------------------
 def test_the_guard_sees_default_device_and_literal_device_tensors_made_by_the_learner(monkeypatch):
-    """The guard is not vacuous: a learner function making `torch.zeros(n)` or `device="cpu"` is reported (with its
-    line), the same call from a test is not, and an explicit device is fine."""
+    """The guard is not vacuous: a learner function making `torch.zeros(n)`, `device="cpu"` or drawing from a
+    generator directly is reported (with its line), the same call from a test is not, an explicit device is fine."""
     from lerobot_dfx.rl import buffer as buffer_module
 
     code = compile("def bad(n, device):\n    torch.zeros(n)\n    torch.ones(n, device='cpu')\n"
-                   "    torch.zeros(n).to('cpu')\n    torch.zeros(n, device=device)\n",
+                   "    torch.zeros(n).to('cpu')\n    torch.zeros(n, device=device)\n"
+                   "    torch.randn(n, generator=torch.Generator(), device=device)\n",
                    buffer_module.__file__, "exec")
     namespace = {"torch": torch}
     exec(code, namespace)  # a function whose frames are the buffer module's
     with LearnerDeviceGuard("cpu") as guard:
         namespace["bad"](3, torch.device("cpu"))
         torch.zeros(3)  # the test's own call: not the learner's
-    assert [v.split(": ", 1)[0] for v in guard.violations] == ["rl/buffer.py:2 (bad)", "rl/buffer.py:3 (bad)",
-                                                               "rl/buffer.py:4 (bad)", "rl/buffer.py:4 (bad)"]
+    assert [v.split(": ", 1)[0] for v in guard.violations] == [
+        "rl/buffer.py:2 (bad)", "rl/buffer.py:3 (bad)", "rl/buffer.py:4 (bad)", "rl/buffer.py:4 (bad)",
+        "rl/buffer.py:6 (bad)"]
     assert "default device" in guard.violations[0] and "string" in guard.violations[1]
+    assert "generator" in guard.violations[4]
 
 
 # ---- whole runs under the guard -------------------------------------------------------------------------------------
