@@ -17,6 +17,7 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
   gradient step).
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
+        [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
 
 Prints one `updates/s` line per path and, last, `learner speedup: <x>x` (the default over per_step).
 """
@@ -36,6 +37,7 @@ from bench_foundation import make_base  # noqa: E402
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
+from lerobot_dfx.policies.frozen_base import check_device  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
 PATHS = {
@@ -49,10 +51,10 @@ PATHS = {
 def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, generator) -> ReplayBuffer:
     """A replay buffer of synthetic rows (random features, chunks in [-1, 1], sparse rewards), with pairs."""
     noise_dim = dims["noise_shape"][0] * dims["noise_shape"][1]
-    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=True)
+    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=True, device=base.device)
     for start in range(0, rows, 256):
         n = min(256, rows - start)
-        obs = torch.randn(n, dims["obs_dim"], generator=generator)
+        obs = torch.randn(n, dims["obs_dim"], generator=generator).to(base.device)  # the base's pairs need it there
         terminal = torch.rand(n, generator=generator) < terminal_fraction
         buffer.add(obs=obs, noise=torch.randn(n, noise_dim, generator=generator),
                    chunk=torch.rand(n, dims["chunk_dim"], generator=generator) * 2 - 1,
@@ -63,10 +65,22 @@ def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, genera
     return buffer
 
 
+def algorithm_config(path: str | None) -> DSRLConfig:
+    """DSRLConfig, with the `algorithm:` section of a finetune YAML (e.g. configs/dsrl/lift.yaml) over its defaults."""
+    if path is None:
+        return DSRLConfig()
+    import yaml
+
+    section = dict(yaml.safe_load(Path(path).read_text()).get("algorithm") or {})
+    if section.pop("type", "dsrl") != "dsrl":
+        raise SystemExit(f"{path}: the learner benchmark is DSRL-NA's, its algorithm.type must be dsrl")
+    return DSRLConfig(**section)
+
+
 def make_round(name: str, agent, base, buffer, n_envs: int, generator):
     """One decision round of path `name` as a function of no arguments."""
     sample = lambda: buffer.sample(agent.cfg.batch_size, generator)  # noqa: E731
-    new_obs = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator)
+    new_obs = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator).to(buffer.device)
 
     def one_round():
         if name in ("stored", "noise_critic"):  # the pairs of this round's N new rows
@@ -85,23 +99,30 @@ def main():
     parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
     parser.add_argument("--terminal-fraction", type=float, default=0.0,
                         help="share of terminal replay rows (their TD target needs no base call); 0 = worst case")
+    parser.add_argument("--device", default="cpu", help="torch device of the base, the agents and the buffer")
+    parser.add_argument("--config", default=None,
+                        help="a YAML file whose `algorithm:` section overrides DSRLConfig (e.g. configs/dsrl/lift.yaml)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    check_device(args.device)
     base, source = make_base(args.base, args.steps)
+    base.policy.to(args.device)
     dims = agent_dims(base)
-    cfg = DSRLConfig()
+    cfg = algorithm_config(args.config)
     agents = {}
     for name, overrides in PATHS.items():
         torch.manual_seed(0)
         agents[name] = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"],
-                                   dataclasses.replace(cfg, **overrides))
+                                   dataclasses.replace(cfg, **overrides), device=base.device)
     g = torch.Generator().manual_seed(0)
     buffer = filled_buffer(agents["stored"], base, dims, 4096, args.terminal_fraction, g)
     rounds = {n: make_round(n, a, base, buffer, args.n_envs, g) for n, a in agents.items()}
     print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, "
           f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps}, noise_critic_steps "
           f"{cfg.noise_critic_steps} per round; fleet {args.n_envs}; terminal rows {args.terminal_fraction:.0%}; "
-          f"torch threads {torch.get_num_threads()}")
+          f"torch threads {torch.get_num_threads()}" + (f"; device {base.device}" if base.device.type != "cpu" else "")
+          + (f"; algorithm from {args.config}" if args.config else ""))
+    sync = torch.cuda.synchronize if base.device.type == "cuda" else (lambda: None)  # time the GPU's work, not its queue
     for fn in rounds.values():  # warm-up
         fn()
     spent = dict.fromkeys(rounds, 0.0)
@@ -109,6 +130,7 @@ def main():
         for name, fn in rounds.items():
             t = time.perf_counter()
             fn()
+            sync()
             spent[name] += time.perf_counter() - t
     rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
     notes = {"per_step": "earlier update: distillation in every step, pairs through the base",
