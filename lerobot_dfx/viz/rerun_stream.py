@@ -48,6 +48,11 @@ BCSR_COLOR = (255, 150, 30)
 ACTOR_COLOR = (90, 130, 220)
 
 
+def _host(x):
+    """A tensor of the learner (on --device) on the host for numpy; anything else as it is."""
+    return x.cpu() if hasattr(x, "cpu") else x
+
+
 @dataclass
 class RerunConfig:
     # Where the stream goes: 'off' (nothing is logged, Rerun is not even imported), 'spawn' (start a local viewer),
@@ -265,8 +270,8 @@ class RerunStream:
         rec.set_time(TIMELINE, sequence=int(env_steps))
         agents = np.asarray(decision.agents)
         m = int(decision.chunks.shape[1])
-        is_bcsr = np.asarray(decision.is_bcsr, dtype=bool)
-        chosen = np.asarray(decision.chosen)
+        is_bcsr = np.asarray(_host(decision.is_bcsr), dtype=bool)
+        chosen = np.asarray(_host(decision.chosen))
         if self._styled_candidates != m:
             self._style_candidates(m, is_bcsr)
         terms = None
