@@ -17,6 +17,7 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
 - noise_critic (approximation): stored plus td_bootstrap='noise_critic' (no base call in a gradient step).
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
+        [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
 
 Prints one `updates/s` line per path and, last, `learner speedup: <x>x` (the default over per_step).
 """
@@ -38,6 +39,7 @@ from lerobot_dfx.agents.distillation import sample_with_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
 from lerobot_dfx.exploration.config import DFExpEnseConfig  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
+from lerobot_dfx.policies.frozen_base import check_device  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
 PATHS = {
@@ -51,10 +53,11 @@ PATHS = {
 def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, generator) -> ReplayBuffer:
     """A replay buffer of synthetic rows (random features, chunks in [-1, 1], sparse rewards), with pairs."""
     noise_dim = dims["noise_shape"][0] * dims["noise_shape"][1]
-    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=agent.pairs_per_row)
+    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=agent.pairs_per_row,
+                          device=base.device)
     for start in range(0, rows, 256):
         n = min(256, rows - start)
-        obs = torch.randn(n, dims["obs_dim"], generator=generator)
+        obs = torch.randn(n, dims["obs_dim"], generator=generator).to(base.device)  # the base's pairs need it there
         terminal = torch.rand(n, generator=generator) < terminal_fraction
         buffer.add(obs=obs, noise=torch.randn(n, noise_dim, generator=generator),
                    chunk=torch.rand(n, dims["chunk_dim"], generator=generator) * 2 - 1,
@@ -65,26 +68,41 @@ def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, genera
     return buffer
 
 
-def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator):
+def algorithm_config(path: str | None) -> DSRLConfig:
+    """DSRLConfig, with the `algorithm:` section of a finetune YAML (e.g. configs/dsrl/lift.yaml) over its defaults."""
+    if path is None:
+        return DSRLConfig()
+    import yaml
+
+    section = dict(yaml.safe_load(Path(path).read_text()).get("algorithm") or {})
+    if section.pop("type", "dsrl") != "dsrl":
+        raise SystemExit(f"{path}: the learner benchmark is DSRL-NA's, its algorithm.type must be dsrl")
+    return DSRLConfig(**section)
+
+
+def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator, sync):
     """One decision round of path `name` as a function of no arguments returning the seconds it cost."""
     sample = lambda: buffer.sample(agent.cfg.batch_size, generator)  # noqa: E731
-    s = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator)
-    noises = torch.randn(n_envs, m, *base.noise_shape, generator=generator)
-    rows = torch.arange(n_envs)
+    s = torch.randn(n_envs, buffer.data["obs"].shape[1], generator=generator).to(buffer.device)
+    noises = torch.randn(n_envs, m, *base.noise_shape, generator=generator).to(buffer.device)
+    rows = torch.arange(n_envs, device=buffer.device)
 
     def pair_cost() -> float:
         """The marginal seconds of this round's N new rows' pairs in the collection's base call."""
         t = time.perf_counter()
         base.sample_conditioned(s, noises)  # the collection's call without pairs
+        sync()
         without = time.perf_counter() - t
         t = time.perf_counter()
         sample_with_pairs(base, s, noises, rows, agent.pairs_per_row, generator)  # ... and with them
+        sync()
         return time.perf_counter() - t - without
 
     def one_round() -> float:
         extra = pair_cost() if agent.pairs_per_row else 0.0
         t = time.perf_counter()
         agent.train_round(sample, base, generator)
+        sync()
         return time.perf_counter() - t + extra
 
     return one_round
@@ -99,25 +117,32 @@ def main():
     parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
     parser.add_argument("--terminal-fraction", type=float, default=0.0,
                         help="share of terminal replay rows (their TD target needs no base call); 0 = worst case")
+    parser.add_argument("--device", default="cpu", help="torch device of the base, the agents and the buffer")
+    parser.add_argument("--config", default=None,
+                        help="a YAML file whose `algorithm:` section overrides DSRLConfig (e.g. configs/dsrl/lift.yaml)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    check_device(args.device)
     base, source = make_base(args.base, args.steps)
+    base.policy.to(args.device)
     dims = agent_dims(base)
-    cfg = DSRLConfig()
+    cfg = algorithm_config(args.config)
     agents = {}
     for name, overrides in PATHS.items():
         torch.manual_seed(0)
         agents[name] = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"],
-                                   dataclasses.replace(cfg, **overrides))
+                                   dataclasses.replace(cfg, **overrides), device=base.device)
     g = torch.Generator().manual_seed(0)
     buffer = filled_buffer(agents["stored"], base, dims, 4096, args.terminal_fraction, g)
     m = DFExpEnseConfig().spec().m  # candidates per agent of the default exploration
-    rounds = {n: make_round(n, a, base, buffer, args.n_envs, m, g) for n, a in agents.items()}
+    sync = torch.cuda.synchronize if base.device.type == "cuda" else (lambda: None)  # time the GPU's work, not its queue
+    rounds = {n: make_round(n, a, base, buffer, args.n_envs, m, g, sync) for n, a in agents.items()}
     print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, "
           f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps}, noise_critic_steps "
           f"{cfg.noise_critic_steps} per round; {agents['stored'].pairs_per_row} pairs per row (stored paths); fleet "
           f"{args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
-          f"torch threads {torch.get_num_threads()}")
+          f"torch threads {torch.get_num_threads()}" + (f"; device {base.device}" if base.device.type != "cpu" else "")
+          + (f"; algorithm from {args.config}" if args.config else ""))
     for fn in rounds.values():  # warm-up
         fn()
     spent = dict.fromkeys(rounds, 0.0)

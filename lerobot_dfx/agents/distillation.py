@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from lerobot_dfx.devices import randint, randn
 from lerobot_dfx.rl.buffer import DISTILL_FIELDS
 
 __all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs", "pick_pairs", "sample_with_pairs"]
@@ -24,7 +25,7 @@ __all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs", "pick_pairs", "s
 
 def _pair_noise(n: int, pairs: int, noise_shape: tuple[int, int], device, generator) -> Tensor:
     """w ~ N(0, I) [n, P, H, A], unclipped (the base was trained on N(0, I))."""
-    return torch.randn((n, pairs, *noise_shape), generator=generator).to(device)
+    return randn((n, pairs, *noise_shape), generator, device)
 
 
 @torch.no_grad()
@@ -58,7 +59,7 @@ def pick_pairs(batch: dict[str, Tensor], generator: torch.Generator | None = Non
     w, a = batch["distill_noise"], batch["distill_chunk"]
     if w.ndim == 2:  # one pair per row
         return w, a
-    j = torch.randint(w.shape[1], (w.shape[0],), generator=generator).to(w.device)
+    j = randint(w.shape[1], (w.shape[0],), generator, w.device)
     rows = torch.arange(w.shape[0], device=w.device)
     return w[rows, j], a[rows, j]
 

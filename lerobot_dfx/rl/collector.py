@@ -103,14 +103,15 @@ class FleetCollector:
         self.history.reset(obs)
         n, chunk = self.n, self.base.n_action_steps
         self.obs_feat = self.base.condition(self.history.get())  # [N, C]; rows are overwritten at each decision
-        self.noise = torch.zeros(n, *self.base.noise_shape)
-        self.chunk = torch.zeros(n, chunk, self.base.action_dim)
+        self.noise = torch.zeros(n, *self.base.noise_shape, device=self.base.device)
+        self.chunk = torch.zeros(n, chunk, self.base.action_dim, device=self.base.device)
         self.env_chunk = np.zeros((n, chunk, self.base.action_dim), dtype=np.float32)
         self.step_in_chunk = np.full(n, chunk)  # every agent needs a decision
         # The distillation pairs of each agent's current decision, stored with its row (DSRL-NA, stored pairs).
         p, noise_dim = self.pairs_per_row, self.noise.shape[1] * self.noise.shape[2]
-        self.pairs = {"distill_noise": torch.zeros(n, p, noise_dim), "distill_chunk": torch.zeros(n, p, chunk *
-                      self.base.action_dim)} if p else {}
+        dev = self.base.device
+        self.pairs = {"distill_noise": torch.zeros(n, p, noise_dim, device=dev),
+                      "distill_chunk": torch.zeros(n, p, chunk * self.base.action_dim, device=dev)} if p else {}
         self.reward_acc = np.zeros(n)
         self.episode_return = np.zeros(n)
 
@@ -124,19 +125,19 @@ class FleetCollector:
         if len(scored) == 0:
             return None
         s = base.condition({k: v[scored] for k, v in self.history.get().items()})  # [n, C]
-        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long)  # the deciding rows of `scored`
+        pos = torch.as_tensor(np.searchsorted(scored, agents), dtype=torch.long, device=s.device)  # deciding rows
         noises, chunks, pairs = self._propose(s, pos)
         terms, q = None, None
         if self.scorer is not None:
             terms, q = self._score(scored, s, chunks)
         s, noises, chunks = s[pos], noises[pos], chunks[pos]
         for key, value in (pairs or {}).items():  # kept until the decision's replay row is stored
-            self.pairs[key][agents] = value
+            self.pairs[key][torch.as_tensor(agents, device=value.device)] = value
         if terms is not None:
             terms, q = terms.rows(pos), q[pos]
             chosen = select_candidates(terms.e, cfg.selection, cfg.temperature, self.generator)
         else:
-            chosen = torch.zeros(len(agents), dtype=torch.long)
+            chosen = torch.zeros(len(agents), dtype=torch.long, device=s.device)
         return self._execute(agents, s, noises, chunks, chosen, terms, q) if len(agents) else None
 
     def _propose(self, s: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor] | None]:
@@ -165,14 +166,14 @@ class FleetCollector:
 
     def _execute(self, agents, s, noises, chunks, chosen, terms, q) -> Decision:
         """The deciding agents start their chosen chunks."""
-        rows, spec, base = torch.arange(len(agents)), self.spec, self.base
+        rows, spec, base = torch.arange(len(agents), device=s.device), self.spec, self.base
         self.obs_feat[agents] = s
         self.noise[agents] = noises[rows, chosen]
         self.chunk[agents] = chunks[rows, chosen]
         self.env_chunk[agents] = base.to_env_action(chunks[rows, chosen]).cpu().numpy()
         self.step_in_chunk[agents] = 0
         self.reward_acc[agents] = 0.0
-        is_bcsr = spec.bcsr_mask()
+        is_bcsr = spec.bcsr_mask(chosen.device)
         self.stats.decisions += len(agents)
         self.stats.bcsr_chosen += int(is_bcsr[chosen].sum())
         self.stats.chosen_index_sum += int(chosen.sum())
@@ -186,7 +187,7 @@ class FleetCollector:
         """Whether any agent of the fleet (every shard of this rank's cluster) decides at this env step."""
         if self.ctx is None:
             return local > 0
-        total = self.ctx.all_reduce_sum(torch.tensor([float(local)], dtype=torch.float64),
+        total = self.ctx.all_reduce_sum(torch.tensor([float(local)], dtype=torch.float64, device=self.ctx.device),
                                         group=self.ctx.cluster_group)
         return total.item() > 0
 
@@ -221,17 +222,18 @@ class FleetCollector:
                         next_obs[k][i] = info["final_obs"][i][k]
             next_hist = self.history.peek(next_obs)
             s_next = self.base.condition({k: v[finished] for k, v in next_hist.items()})
+            dev = s_next.device  # the replay rows are the learner's: on the base's device
             rows = {
                 "obs": self.obs_feat[finished].clone(),
                 "noise": self.noise[finished].flatten(1).clone(),
                 "chunk": self.chunk[finished].flatten(1).clone(),
-                "reward": torch.as_tensor(self.reward_acc[finished], dtype=torch.float32),
+                "reward": torch.as_tensor(self.reward_acc[finished], dtype=torch.float32, device=dev),
                 "next_obs": s_next,
-                "terminal": torch.as_tensor(terminated[finished]),
-                "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished]),
-                "executed": torch.as_tensor(self.step_in_chunk[finished].copy()),
-                "nsteps": torch.ones(len(finished), dtype=torch.long),  # decisions per row (see lerobot_dfx.rl.nstep)
-                "agent": torch.as_tensor(finished),
+                "terminal": torch.as_tensor(terminated[finished], device=dev),
+                "truncated": torch.as_tensor(truncated[finished] & ~terminated[finished], device=dev),
+                "executed": torch.as_tensor(self.step_in_chunk[finished].copy(), device=dev),
+                "nsteps": torch.ones(len(finished), dtype=torch.long, device=dev),  # decisions per row (rl.nstep)
+                "agent": torch.as_tensor(finished, device=dev),
                 **{k: v[finished] for k, v in self.pairs.items()},
             }
             if self.explorer is not None:
