@@ -49,6 +49,7 @@ EXEMPT = {
     # checks that they land on the device.
     **{(f, "__init__"): "a module's initialization" for f in ("agents/networks.py", "agents/dsrl.py", "agents/resfit.py",
                                                               "exploration/e3b.py")},
+    ("agents/networks.py", "mlp"): "a module's initialization (the plain MLP factory the modules' __init__ call)",
 }
 
 
@@ -56,6 +57,8 @@ def _learner_frame():
     """The first frame outside torch that called the intercepted function, if it is the learner's (else None)."""
     frame = sys._getframe(2)
     while frame is not None and frame.f_code.co_filename.startswith(TORCH_DIR):
+        if "/optim/" in frame.f_code.co_filename:  # an optimizer's own state (Adam's CPU step count), torch's choice
+            return None
         frame = frame.f_back
     if frame is None:
         return None
