@@ -32,13 +32,14 @@ def train_command(policy_type: str, dataset: Path, out: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def trainings(demo_dataset, tmp_path_factory):
+def trainings(request, tmp_path_factory):
     """One lerobot-train process per policy type, started together: each spends most of its time importing LeRobot
     on one core, so on two cores the pair takes about the wall time of one. Yields {type: (output dir, process)}."""
     if not LEROBOT_TRAIN.is_file():
         pytest.skip(f"{LEROBOT_TRAIN} not installed")
     # lerobot-train refuses to start without accelerate (LeRobot's `training` extra), which lerobot-dfx does not pin.
     pytest.importorskip("accelerate", reason="lerobot-train needs accelerate (pip install 'lerobot[training]')")
+    demo_dataset = request.getfixturevalue("demo_dataset")  # after the skips: recording demos takes seconds
     root = tmp_path_factory.mktemp("lerobot_train")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     runs = {}
