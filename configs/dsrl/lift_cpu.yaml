@@ -1,9 +1,9 @@
 # lerobot-dfx finetune --config_path=configs/dsrl/lift_cpu.yaml
 # DSRL-NA + DF-ExpEnse on RoboMimic Lift with the zoo's Lift base (docs/zoo.md: 850 pretraining steps, ~0.4-0.66
 # success), sized for a 2-core CPU: the results and the command are in docs/results/lift_learner/.
-# The learner runs without the base: distillation pairs stored per replay row (made in the collection's base call)
-# and the TD target bootstrapped through the noise critic (td_bootstrap: noise_critic; see DSRLConfig), so the
-# robosuite envs and the evaluations, not the updates, take most of the time.
+# The learner: distillation pairs stored per replay row (made in the collection's base call: no base call in the
+# distillation) and the paper's exact TD target through Q^A o base. The approximation td_bootstrap: noise_critic
+# (no base call at all) collapsed here (docs/results/lift_learner/).
 base:
   path: outputs/bases/robomimic_lift
 task: robomimic_lift
@@ -35,4 +35,4 @@ algorithm:
   noise_critic_steps: 2
   distill_source: stored
   pairs_per_row: 4
-  td_bootstrap: noise_critic
+  td_bootstrap: action_critic
