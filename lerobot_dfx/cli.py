@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 
 from draccus.argparsing import ArgumentParser
@@ -185,6 +186,14 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+def headless_rendering_default() -> None:
+    """Without a display, MuJoCo's default (glfw) renderer fails on the first camera frame (evaluation videos,
+    cameras) with an AttributeError deep in mujoco: render offscreen through EGL instead, unless the user chose."""
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -195,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lerobot-dfx: unknown command {command!r}\n\n{usage()}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    headless_rendering_default()
     try:
         COMMANDS[command][0](rest)
     except DfxError as err:
