@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import json
 from dataclasses import dataclass, field
 
@@ -121,3 +122,20 @@ def test_existing_outputs_are_never_overwritten_silently(tmp_path, capsys):
     assert main(["demos", f"--output_dir={out}", "--num_episodes=1"]) == 2
     assert "already exists" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "user data"
+
+
+def test_without_a_display_the_cli_renders_offscreen_unless_the_user_chose(monkeypatch):
+    from lerobot_dfx.cli import headless_rendering_default
+
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM"):
+        monkeypatch.delenv(var, raising=False)
+    headless_rendering_default()
+    assert os.environ["MUJOCO_GL"] == "egl" and os.environ["PYOPENGL_PLATFORM"] == "egl"
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.delenv("PYOPENGL_PLATFORM")
+    headless_rendering_default()
+    assert os.environ["MUJOCO_GL"] == "osmesa" and os.environ["PYOPENGL_PLATFORM"] == "osmesa"
+    monkeypatch.delenv("MUJOCO_GL")
+    monkeypatch.setenv("DISPLAY", ":0")
+    headless_rendering_default()
+    assert "MUJOCO_GL" not in os.environ
