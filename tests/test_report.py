@@ -97,3 +97,15 @@ def test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones(tiny
     bad.write_text(yaml.safe_dump({**spec, "presets": ["nope"]}))
     with pytest.raises(ConfigError, match="unknown preset 'nope'"):
         sweep(SweepConfig(experiment=str(bad), dry_run=True))
+
+
+def test_iqm_is_the_mean_of_the_middle_half_and_its_bootstrap_interval_covers_it():
+    from lerobot_dfx.commands.report import iqm, iqm_interval
+
+    assert iqm(np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0])) == pytest.approx(3.5)  # 2..5: outliers cut
+    assert iqm(np.array([0.2, 0.4])) == pytest.approx(0.3)
+    x = np.array([0.1, 0.5, 0.6, 0.7, 0.9])
+    lo, hi = iqm_interval(x)
+    assert lo <= iqm(x) <= hi and 0.1 <= lo < hi <= 0.9
+    assert iqm_interval(x) == (lo, hi)  # seeded: the same interval every time
+    assert iqm_interval(np.array([0.5, 0.5, 0.5])) == (0.5, 0.5)

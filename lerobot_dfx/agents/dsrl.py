@@ -27,8 +27,9 @@ were stored with one (`"stored"`, `lerobot_dfx.agents.distillation`; rows withou
 base call in the distillation, but one fixed w per row (see the field's comment for why it is not the default). The TD target calls
 the base only on rows that bootstrap (not terminal). `td_bootstrap="noise_critic"` replaces
 min_k Q^A_targ(s', pi_dp(s', w')) by min_k Q^W_k(s', w') (no base call in a gradient step): an approximation
-beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target), off by default; its
-learning curves have not been compared with the exact target's.
+beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target), off by default: on the
+same seed it collapsed where the exact target learned (built-in task: 0.52 vs 0.96 at 12k env steps; Lift: 0.30 ->
+0.00 over 40k; docs/results/learner_builtin/, docs/results/lift_learner/).
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ class DSRLConfig(AlgorithmConfig):
     # each distillation step uses one of a row's pairs, drawn at random).
     pairs_per_row: int = 4
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
-    # no base call per gradient step; an approximation, untested on learning curves).
+    # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
     td_bootstrap: str = "action_critic"
     # The noise actor's initialization: 'prior' (state-independent, samples with N(0, I)'s variance: the untrained
     # actor acts like the base fed plain noise) or 'default' (PyTorch's, as the reference). See NoiseActor.

@@ -9,7 +9,8 @@ Finds every finished run folder under --runs (a folder with metrics.jsonl, run_c
   success of the collected (training) episodes: what the exploration itself achieved;
 - `report.md`: per task a table of the final eval score, the area under the eval curve (the curve's average over
   the budget: sample efficiency), the env steps to reach `threshold` success (mean over the seeds that reach it,
-  and how many do) and the success rate of the collected episodes over the run, each mean ± std over seeds;
+  and how many do) and the success rate of the collected episodes over the run, each mean ± std over seeds, and
+  for the final score and the AUC the interquartile mean over seeds with a 95% percentile-bootstrap interval;
 - `report.json`: the same numbers, per seed too; `runs/`: a copy of each run's metrics and config (with --copy_runs).
 
 Std is the sample standard deviation over seeds (ddof 1; 0 for a single seed). Curves are compared on the eval
@@ -97,6 +98,21 @@ def _std(x: np.ndarray) -> float:
     return float(x.std(ddof=1)) if len(x) > 1 else 0.0
 
 
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50% (scipy's trim_mean with 25% cut per side, as rliable)."""
+    from scipy.stats import trim_mean
+
+    return float(trim_mean(np.asarray(x, dtype=float), 0.25))
+
+
+def iqm_interval(x: np.ndarray, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile-bootstrap interval of the IQM over seeds (seeds resampled with replacement; fixed RNG)."""
+    x = np.asarray(x, dtype=float)
+    rng = np.random.default_rng(seed)
+    stats = [iqm(x[rng.integers(0, len(x), len(x))]) for _ in range(resamples)]
+    return float(np.percentile(stats, 2.5)), float(np.percentile(stats, 97.5))
+
+
 def curve_on(rows: list[dict], steps: np.ndarray, key: str) -> np.ndarray:
     """The values of `key` at `steps` (NaN where missing; the collection success before any episode ended too)."""
     by_step = {r["env_steps"]: None if key == "train_success_rate" and r.get("train_episodes") == 0 else r.get(key)
@@ -120,7 +136,9 @@ def summarize_method(runs: list[RunCurve], key: str, budget: int, threshold: flo
            "final_std": _std(final), "auc": auc.tolist(), "auc_mean": float(auc.mean()), "auc_std": _std(auc),
            "collect_curve_mean": [float(np.nanmean(c)) if np.isfinite(c).any() else None for c in collect.T],
            "collect_final": collect[:, -1].tolist(),
-           "collect_final_mean": float(np.nanmean(collect[:, -1])), "collect_final_std": _std(collect[:, -1])}
+           "collect_final_mean": float(np.nanmean(collect[:, -1])), "collect_final_std": _std(collect[:, -1]),
+           "final_iqm": iqm(final), "final_iqm_ci95": iqm_interval(final), "auc_iqm": iqm(auc),
+           "auc_iqm_ci95": iqm_interval(auc)}
     if key == "eval_success_rate":
         reached = [float(steps[np.argmax(c >= threshold)]) if (c >= threshold).any() else None for c in curves]
         hit = np.array([s for s in reached if s is not None])
@@ -136,8 +154,9 @@ def _ordered(labels, order) -> list[str]:
 
 def markdown_table(task: str, methods: dict[str, dict], key: str, threshold: float) -> str:
     score = "eval return" if key == "eval_return" else "eval success"
-    head = [f"| method | seeds | final {score} | AUC ({score}, mean over the budget) |"]
-    sep = ["|---|---:|---:|---:|"]
+    head = [f"| method | seeds | final {score} | final IQM [95% bootstrap CI] | AUC ({score}, mean over the budget) |"
+            " AUC IQM [95% CI] |"]
+    sep = ["|---|---:|---:|---:|---:|---:|"]
     if key == "eval_success_rate":
         head[0] += f" env steps to {threshold:.0%} (seeds reaching it) |"
         sep[0] += "---:|"
@@ -145,8 +164,10 @@ def markdown_table(task: str, methods: dict[str, dict], key: str, threshold: flo
     sep[0] += "---:|"
     lines = [f"**{task}** ({methods[next(iter(methods))]['env_steps'][-1]} env steps)", "", *head, *sep]
     for label, s in methods.items():
+        ci, auc_ci = s["final_iqm_ci95"], s["auc_iqm_ci95"]
         row = (f"| {label} | {len(s['seeds'])} | {s['final_mean']:.3f} ± {s['final_std']:.3f} | "
-               f"{s['auc_mean']:.3f} ± {s['auc_std']:.3f} |")
+               f"{s['final_iqm']:.3f} [{ci[0]:.3f}, {ci[1]:.3f}] | {s['auc_mean']:.3f} ± {s['auc_std']:.3f} | "
+               f"{s['auc_iqm']:.3f} [{auc_ci[0]:.3f}, {auc_ci[1]:.3f}] |")
         if key == "eval_success_rate":
             mean = s["steps_to_threshold_mean"]
             row += (f" {mean:.0f} ± {s['steps_to_threshold_std']:.0f} ({s['reached']}) |" if mean is not None
