@@ -3,7 +3,8 @@
 # Issue 13's learner comparison on the built-in task, the main job's config (DSRL-NA + DF-ExpEnse, CPU-sized)
 # at 12k env steps: the paper-exact learner (fresh distillation pairs through the base, TD through Q^A o base),
 # stored distillation pairs (exact targets, P = 4 pairs per row made in the collection's base call), and stored
-# pairs + the TD target bootstrapped through Q^W (the approximation), on the same seeds.
+# pairs + the TD target bootstrapped through Q^W (the approximation), and the exact learner with a random pair of
+# target heads in the TD min (target_heads 2), on the same seeds.
 name: learner_builtin
 output_dir: outputs/sweeps/learner_builtin
 tasks:
@@ -18,6 +19,8 @@ variants:
     algorithm: {distill_source: stored, td_bootstrap: action_critic}
   approx:
     algorithm: {distill_source: stored, td_bootstrap: noise_critic}
+  heads2:  # the exact learner with REDQ's random pair of target heads instead of the min over all K = 10
+    algorithm: {distill_source: base, td_bootstrap: action_critic, target_heads: 2}
 seeds: [0, 1, 2]
 common:
   total_env_steps: 12000

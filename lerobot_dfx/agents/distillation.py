@@ -33,9 +33,10 @@ def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int], generator:
                        pairs: int = 1) -> dict[str, Tensor]:
     """For observation features s [n, C]: {"distill_noise": w [n, P, H*A] ~ N(0, I), "distill_chunk":
     pi_dp(s, w) [n, P, n_act*A]} in one batched base call."""
-    w = _pair_noise(s.shape[0], pairs, noise_shape, s.device, generator)
-    a = base.sample_conditioned(s, w)
-    return {"distill_noise": w.flatten(2), "distill_chunk": a.flatten(2)}
+    n = s.shape[0]
+    w = _pair_noise(n, pairs, noise_shape, s.device, generator)
+    a = base.sample_conditioned(s.repeat_interleave(pairs, 0), w.flatten(0, 1))  # one row per pair
+    return {"distill_noise": w.flatten(2), "distill_chunk": a.reshape(n, pairs, -1)}
 
 
 @torch.no_grad()
