@@ -107,9 +107,9 @@ class DSRLConfig(AlgorithmConfig):
     # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
     update_path: str = "round"
     # Distillation pairs: 'base' (fresh w ~ N(0, I) through the base at every distillation step, the paper's
-    # sampling) or 'stored' (one pair made per replay row when stored; rows without fall back to fresh ones). Not
-    # the default: one w per row let the actor collapse onto Q^W's errors in a built-in run (entropy -17.9 vs -6.0
-    # with fresh pairs, eval 0.07 vs 0.44 at 4k env steps; one seed each).
+    # sampling) or 'stored' (pairs_per_row pairs made in the collection's base call of each row's decision; rows
+    # without fall back to fresh ones): 1.85x learner updates/s; on the built-in task, two seeds, final eval 0.49 /
+    # 0.98 vs 0.96 / 0.85 with fresh pairs (docs/results/learner_builtin/): not distinguishable, not the default.
     distill_source: str = "base"
     # Pairs stored per replay row under distill_source='stored' (made in the collector's base call of the decision;
     # each distillation step uses one of a row's pairs, drawn at random).
