@@ -79,8 +79,10 @@ def test_env_type_maps_cameras_to_pixels():
         env.close()
 
 
-def test_lerobot_eval_matches_lerobot_dfx_eval_on_two_route(tmp_path):
-    """Same folder, same seeds (env i of one batch: seed + i in both), deterministic actor: the same episodes."""
+@pytest.mark.parametrize("task", ["two_route", pytest.param("robomimic_lift", marks=pytest.mark.slow)])
+def test_lerobot_eval_matches_lerobot_dfx_eval(task, tmp_path):
+    """Same folder, same seeds (env i of one batch: seed + i in both), deterministic actor: the same episodes (on
+    the built-in task, and in `slow` on a robosuite task through the same plugin)."""
     if not LEROBOT_EVAL.is_file():
         pytest.skip(f"{LEROBOT_EVAL} not installed")
     from lerobot_dfx.agents.dsrl import DSRLConfig
@@ -88,14 +90,14 @@ def test_lerobot_eval_matches_lerobot_dfx_eval_on_two_route(tmp_path):
     from lerobot_dfx.policies.finetuned import agent_dims, make_agent, save_finetuned
     from lerobot_dfx.policies.frozen_base import FrozenBase
 
-    base_dir = untrained_base("two_route", tmp_path / "base", stats_steps=16)
+    base_dir = untrained_base(task, tmp_path / "base", stats_steps=16)
     base = FrozenBase.from_pretrained(base_dir, num_inference_steps=2)
     dims = agent_dims(base)
     agent = make_agent("dsrl", dims, DSRLConfig(hidden=16, layers=1, ensemble_size=2))
     folder = save_finetuned(tmp_path / "run", agent, {"base": {"path": str(base_dir)}, "algo": "dsrl",
-                                                      "task": "two_route", "num_inference_steps": 2}, dims)
+                                                      "task": task, "num_inference_steps": 2}, dims)
     n, steps, seed = 3, 6, 7
-    cmd = [str(LEROBOT_EVAL), f"--policy.path={folder}", "--policy.device=cpu", "--env.type=two_route",
+    cmd = [str(LEROBOT_EVAL), f"--policy.path={folder}", "--policy.device=cpu", f"--env.type={task}",
            f"--env.episode_length={steps}", f"--eval.n_episodes={n}", f"--eval.batch_size={n}", f"--seed={seed}",
            f"--output_dir={tmp_path / 'eval'}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=540, env=plugin_env(tmp_path), cwd=tmp_path)
@@ -105,7 +107,7 @@ def test_lerobot_eval_matches_lerobot_dfx_eval_on_two_route(tmp_path):
     assert info["overall"]["n_episodes"] == n and len(metrics["successes"]) == n
 
     out = tmp_path / "dfx_eval.json"
-    assert main(["eval", f"--policy.path={folder}", "--task=two_route", f"--episodes={n}", f"--n_envs={n}",
+    assert main(["eval", f"--policy.path={folder}", f"--task={task}", f"--episodes={n}", f"--n_envs={n}",
                  f"--seed={seed}", "--policy_mode=deterministic", f"--output={out}",
                  f'--env_kwargs={{"max_episode_steps": {steps}}}']) == 0
     report = json.loads(out.read_text())
