@@ -211,10 +211,11 @@ def test_zero_noise_critic_steps_work(tiny_base, path):
 
 
 def test_the_temperature_adapts_from_the_references_start(tiny_base):
-    agent = tiny_agent(tiny_base, init_temperature=1.0, noise_critic_steps=1)
+    # lr 3e-3 for 100 rounds moves log alpha as far as 1e-3 for 300 would; stored pairs spare the base calls.
+    agent = tiny_agent(tiny_base, init_temperature=1.0, noise_critic_steps=1, lr=3e-3, distill_source="stored")
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     g = torch.Generator().manual_seed(0)
-    for _ in range(300):
+    for _ in range(100):
         stats = agent.train_round(lambda: batch, tiny_base, g)
     # entropy above the target 0 at the start: the temperature falls (Adam: ~lr per step in log space)
     assert stats["temperature"] < 0.85
