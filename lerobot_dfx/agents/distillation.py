@@ -32,11 +32,9 @@ def _pair_noise(n: int, pairs: int, noise_shape: tuple[int, int], device, genera
 def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int], generator: torch.Generator | None = None,
                        pairs: int = 1) -> dict[str, Tensor]:
     """For observation features s [n, C]: {"distill_noise": w [n, P, H*A] ~ N(0, I), "distill_chunk":
-    pi_dp(s, w) [n, P, n_act*A]} in one batched base call."""
-    n = s.shape[0]
-    w = _pair_noise(n, pairs, noise_shape, s.device, generator)
-    a = base.sample_conditioned(s.repeat_interleave(pairs, 0), w.flatten(0, 1))  # one row per pair
-    return {"distill_noise": w.flatten(2), "distill_chunk": a.reshape(n, pairs, -1)}
+    pi_dp(s, w) [n, P, n_act*A]} in one batched base call (sample_with_pairs without candidates)."""
+    no_candidates = torch.empty((s.shape[0], 0, *noise_shape), device=s.device)
+    return sample_with_pairs(base, s, no_candidates, torch.arange(s.shape[0], device=s.device), pairs, generator)[1]
 
 
 @torch.no_grad()
@@ -57,9 +55,7 @@ def sample_with_pairs(base, s: Tensor, noises: Tensor, pair_rows: Tensor, pairs:
 
 def pick_pairs(batch: dict[str, Tensor], generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
     """One of each row's P stored pairs, drawn uniformly: (w [B, H*A], pi_dp(s, w) [B, n_act*A])."""
-    w, a = batch["distill_noise"], batch["distill_chunk"]
-    if w.ndim == 2:  # one pair per row
-        return w, a
+    w, a = batch["distill_noise"], batch["distill_chunk"]  # [B, P, .]
     j = randint(w.shape[1], (w.shape[0],), generator, w.device)
     rows = torch.arange(w.shape[0], device=w.device)
     return w[rows, j], a[rows, j]
