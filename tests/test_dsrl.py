@@ -41,6 +41,20 @@ def test_td_target_bootstraps_through_truncation_but_not_through_a_terminal():
     torch.testing.assert_close(y[1], 1.0 + 0.9 * (q_next[1] - agent.log_alpha.exp() * 0.5))
 
 
+def test_td_target_without_backup_entropy_is_the_plain_bellman_target():
+    """backup_entropy=False: y = r + gamma (1 - terminal) min Q, whatever log pi is (the entropy stays in the
+    actor's loss); both TD bootstraps."""
+    cfg = DSRLConfig(hidden=8, layers=1, ensemble_size=3, gamma=0.9, init_temperature=0.5, backup_entropy=False)
+    agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4, cfg=cfg)
+    s_next, a_next, w_next = torch.randn(2, 3), torch.randn(2, 4), torch.randn(2, 4)
+    r, logp, not_terminal = torch.tensor([0.0, 1.0]), torch.tensor([-20.0, 3.0]), torch.tensor([1.0, 0.0])
+    q_next = agent.q_action_target(torch.cat([s_next, a_next], -1)).amin(-1)
+    torch.testing.assert_close(agent.td_target(r, s_next, a_next, logp, not_terminal), r + 0.9 * not_terminal * q_next)
+    qw_next = agent.q_noise(torch.cat([s_next, w_next], -1)).amin(-1)
+    torch.testing.assert_close(agent.td_target_noise_critic(r, s_next, w_next, logp, not_terminal),
+                               r + 0.9 * not_terminal * qw_next)
+
+
 def test_updates_train_the_critics_and_leave_the_base_bit_identical(tiny_base):
     torch.manual_seed(0)
     dims = agent_dims(tiny_base)
@@ -240,7 +254,7 @@ def test_replay_rows_keep_their_distillation_pairs(tiny_base):
     ("action_magnitude", -1.0), ("hidden", 0), ("layers", 0), ("ensemble_size", 0), ("gradient_steps", -1),
     ("noise_critic_steps", -1), ("target_heads", 11), ("target_heads", -1), ("init_temperature", 0.0),
     ("target_entropy", float("nan")), ("activation", "gelu"), ("update_path", "fast"), ("distill_source", "x"),
-    ("td_bootstrap", "q"), ("batch_size", 2.5), ("pairs_per_row", 0),
+    ("td_bootstrap", "q"), ("batch_size", 2.5), ("pairs_per_row", 0), ("backup_entropy", "no"),
 ])
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ConfigError, match=field):

@@ -4,7 +4,8 @@
 # at 12k env steps: the paper-exact learner (fresh distillation pairs through the base, TD through Q^A o base),
 # stored distillation pairs (exact targets, P = 4 pairs per row made in the collection's base call), and stored
 # pairs + the TD target bootstrapped through Q^W (the approximation), and the exact learner with a random pair of
-# target heads in the TD min (target_heads 2), on the same seeds.
+# target heads in the TD min (target_heads 2), and the exact learner without the entropy in the TD target
+# (backup_entropy false), on the same seeds.
 name: learner_builtin
 output_dir: outputs/sweeps/learner_builtin
 tasks:
@@ -21,6 +22,8 @@ variants:
     algorithm: {distill_source: stored, td_bootstrap: noise_critic}
   heads2:  # the exact learner with REDQ's random pair of target heads instead of the min over all K = 10
     algorithm: {distill_source: base, td_bootstrap: action_critic, target_heads: 2}
+  nobackup:  # the exact learner without the entropy bonus in the TD target (backup_entropy false)
+    algorithm: {distill_source: base, td_bootstrap: action_critic, backup_entropy: false}
 seeds: [0, 1, 2]
 common:
   total_env_steps: 12000

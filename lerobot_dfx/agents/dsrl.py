@@ -117,6 +117,12 @@ class DSRLConfig(AlgorithmConfig):
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
     # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
     td_bootstrap: str = "action_critic"
+    # The entropy bonus in the TD target (SAC's soft value, the paper's): y = r + gamma [min Q - alpha_ent log pi].
+    # False: y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's `backup_entropy`). With a
+    # positive entropy every non-terminal decision earns alpha_ent H, so where success ends the episode
+    # (terminate_on_success, the CPU task configs) the soft value of not succeeding grows past the sparse reward of
+    # 1 (see README, "The learner").
+    backup_entropy: bool = True
     # The noise actor's initialization: 'prior' (state-independent, samples with N(0, I)'s variance: the untrained
     # actor acts like the base fed plain noise) or 'default' (PyTorch's, as the reference). See NoiseActor.
     actor_init: str = "prior"
@@ -136,6 +142,7 @@ class DSRLConfig(AlgorithmConfig):
         one_of(self, "distill_source", DISTILL_SOURCES)
         one_of(self, "td_bootstrap", TD_BOOTSTRAPS)
         one_of(self, "actor_init", ("prior", "default"))
+        one_of(self, "backup_entropy", (True, False))
 
 
 def prior_log_std(b: float) -> float:
@@ -284,9 +291,10 @@ class DSRLNAAgent(nn.Module):
     @torch.no_grad()
     def td_target(self, r: Tensor, s_next: Tensor, a_next: Tensor, logp_next: Tensor, not_terminal: Tensor,
                   generator: torch.Generator | None = None) -> Tensor:
-        """y = r + gamma (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')]."""
+        """y = r + gamma (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')] (the last term only with
+        backup_entropy)."""
         q_next = self._min_heads(self.q_action_target(torch.cat([s_next, a_next], -1)), generator)
-        return r + self.cfg.gamma * not_terminal * (q_next - self.log_alpha.exp() * logp_next)
+        return r + self.cfg.gamma * not_terminal * self._soft_value(q_next, logp_next)
 
     @torch.no_grad()
     def td_target_noise_critic(self, r: Tensor, s_next: Tensor, w_next: Tensor, logp_next: Tensor,
@@ -294,7 +302,11 @@ class DSRLNAAgent(nn.Module):
         """td_bootstrap='noise_critic' (approximation): y = r + gamma (1 - terminal) [min_k Q^W_k(s', w') - alpha_ent
         log pi(w'|s')], no base call."""
         q_next = self._min_heads(self.q_noise(torch.cat([s_next, w_next], -1)), generator)
-        return r + self.cfg.gamma * not_terminal * (q_next - self.log_alpha.exp() * logp_next)
+        return r + self.cfg.gamma * not_terminal * self._soft_value(q_next, logp_next)
+
+    def _soft_value(self, q_next: Tensor, logp_next: Tensor) -> Tensor:
+        """V(s') = min Q - alpha_ent log pi(w'|s'), or min Q alone without backup_entropy."""
+        return q_next - self.log_alpha.exp() * logp_next if self.cfg.backup_entropy else q_next
 
     @torch.no_grad()
     def bootstrap_chunks(self, s_next: Tensor, w_next: Tensor, not_terminal: Tensor, base) -> Tensor:
