@@ -2,7 +2,7 @@
 `lerobot-dfx report` skips because they did not finish:
 
     .venv/bin/python scripts/plot_eval_curves.py --out docs/results/lift_learner/robomimic_lift.png \\
-        exact=docs/results/lift_learner/exact_s0 approx=docs/results/lift_learner/approx_s0
+        s0=docs/results/lift_learner/runs/s0 earlier=docs/results/lift_learner/earlier/exact_s0
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ def main():
     parser.add_argument("runs", nargs="+", help="label=run_folder (a folder with metrics.jsonl)")
     parser.add_argument("--out", required=True)
     parser.add_argument("--title", default="")
+    parser.add_argument("--ref", nargs="*", default=[], help="label=value: a dashed reference line (e.g. the base's success)")
     args = parser.parse_args()
     import matplotlib
 
@@ -30,6 +31,10 @@ def main():
         steps = [r["env_steps"] for r in rows]
         ax.plot(steps, [r["eval_success_rate"] for r in rows], marker="o", label=label)
         ax.fill_between(steps, [r["eval_success_lo"] for r in rows], [r["eval_success_hi"] for r in rows], alpha=0.2)
+    for spec in args.ref:
+        label, value = spec.rsplit("=", 1)
+        ax.axhline(float(value), linestyle="--", linewidth=1, color="gray")
+        ax.annotate(label, (0, float(value)), textcoords="offset points", xytext=(2, 3), fontsize=7, color="gray")
     ax.set(xlabel="env steps", ylabel="eval success (95% interval)", ylim=(-0.02, 1.02), title=args.title)
     ax.grid(alpha=0.3)
     ax.legend()
