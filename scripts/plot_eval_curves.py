@@ -17,7 +17,7 @@ def main():
     parser.add_argument("runs", nargs="+", help="label=run_folder (a folder with metrics.jsonl)")
     parser.add_argument("--out", required=True)
     parser.add_argument("--title", default="")
-    parser.add_argument("--ref", nargs="*", default=[], help="label=value: a dashed reference line (e.g. the base's success)")
+    parser.add_argument("--ref", action="append", default=[], help="label=value: a dashed reference line (e.g. the base's success); repeatable")
     args = parser.parse_args()
     import matplotlib
 
