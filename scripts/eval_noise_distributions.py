@@ -18,27 +18,26 @@ import torch
 
 from lerobot_dfx.envs import make_vector_env
 from lerobot_dfx.policies.frozen_base import FrozenBase
-from lerobot_dfx.rl.rollout import run_episodes, summarize
+from lerobot_dfx.rl.rollout import BasePolicy, run_episodes, summarize
 
 
-class NoisePolicy:
+class NoisePolicy(BasePolicy):
     """The base fed noise 'normal:<sigma>' (sigma N(0, I)) or 'uniform:<b>' (U[-b, b]) per dimension."""
 
     def __init__(self, base: FrozenBase, dist: str, seed: int):
         kind, scale = dist.split(":")
         if kind not in ("normal", "uniform"):
             raise SystemExit(f"--dists: {dist!r}: want normal:<sigma> or uniform:<b>")
-        self.base, self.kind, self.scale = base, kind, float(scale)
-        self.n_obs_steps = base.n_obs_steps
-        self.generator = torch.Generator().manual_seed(seed)
+        super().__init__(base, seed)
+        self.kind, self.scale = kind, float(scale)
 
-    def act(self, observation):
-        shape = (next(iter(observation.values())).shape[0], *self.base.noise_shape)
+    def initial_noise(self, batch: int) -> torch.Tensor:
+        shape = (batch, *self.base.noise_shape)
         if self.kind == "normal":
             noise = self.scale * torch.randn(shape, generator=self.generator)
         else:
             noise = self.scale * (2 * torch.rand(shape, generator=self.generator) - 1)
-        return self.base.to_env_action(self.base.sample(observation, noise.to(self.base.device))).cpu().numpy()
+        return noise.to(self.base.device)
 
 
 def main() -> None:
@@ -54,15 +53,15 @@ def main() -> None:
     torch.set_num_threads(1)
     base = FrozenBase.from_pretrained(args.base)
     report = {}
+    venv = make_vector_env(args.task, args.n_envs)  # run_episodes resets it with the same seed for every distribution
     for dist in args.dists:
-        venv = make_vector_env(args.task, args.n_envs)
         results = run_episodes(NoisePolicy(base, dist, args.seed), venv, args.episodes, seed=args.seed,
                                obs_keys=tuple(base.observation_keys))
-        venv.close()
         report[dist] = summarize(results)
         lo, hi = report[dist]["success_ci95"]
         print(f"{dist:>14}: success {report[dist]['success_rate']:.2f} ({lo:.2f}-{hi:.2f}) over {args.episodes} episodes",
               flush=True)
+    venv.close()
     if args.out:
         Path(args.out).write_text(json.dumps({"base": args.base, "task": args.task, "seed": args.seed, **report}, indent=2))
 

@@ -293,20 +293,23 @@ class DSRLNAAgent(nn.Module):
                   generator: torch.Generator | None = None) -> Tensor:
         """y = r + gamma (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')] (the last term only with
         backup_entropy)."""
-        q_next = self._min_heads(self.q_action_target(torch.cat([s_next, a_next], -1)), generator)
-        return r + self.cfg.gamma * not_terminal * self._soft_value(q_next, logp_next)
+        return self._bellman(r, self.q_action_target(torch.cat([s_next, a_next], -1)), logp_next, not_terminal, generator)
 
     @torch.no_grad()
     def td_target_noise_critic(self, r: Tensor, s_next: Tensor, w_next: Tensor, logp_next: Tensor,
                                not_terminal: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """td_bootstrap='noise_critic' (approximation): y = r + gamma (1 - terminal) [min_k Q^W_k(s', w') - alpha_ent
         log pi(w'|s')], no base call."""
-        q_next = self._min_heads(self.q_noise(torch.cat([s_next, w_next], -1)), generator)
-        return r + self.cfg.gamma * not_terminal * self._soft_value(q_next, logp_next)
+        return self._bellman(r, self.q_noise(torch.cat([s_next, w_next], -1)), logp_next, not_terminal, generator)
 
-    def _soft_value(self, q_next: Tensor, logp_next: Tensor) -> Tensor:
-        """V(s') = min Q - alpha_ent log pi(w'|s'), or min Q alone without backup_entropy."""
-        return q_next - self.log_alpha.exp() * logp_next if self.cfg.backup_entropy else q_next
+    def _bellman(self, r: Tensor, q_next_heads: Tensor, logp_next: Tensor, not_terminal: Tensor,
+                 generator: torch.Generator | None) -> Tensor:
+        """r + gamma (1 - terminal) V(s'), V(s') = min over the target heads - alpha_ent log pi(w'|s') (the entropy
+        term only with backup_entropy)."""
+        v_next = self._min_heads(q_next_heads, generator)
+        if self.cfg.backup_entropy:
+            v_next = v_next - self.log_alpha.exp() * logp_next
+        return r + self.cfg.gamma * not_terminal * v_next
 
     @torch.no_grad()
     def bootstrap_chunks(self, s_next: Tensor, w_next: Tensor, not_terminal: Tensor, base) -> Tensor:

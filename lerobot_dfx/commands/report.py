@@ -107,9 +107,11 @@ def iqm(x: np.ndarray) -> float:
 
 def iqm_interval(x: np.ndarray, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
     """95% percentile-bootstrap interval of the IQM over seeds (seeds resampled with replacement; fixed RNG)."""
+    from scipy.stats import trim_mean
+
     x = np.asarray(x, dtype=float)
-    rng = np.random.default_rng(seed)
-    stats = [iqm(x[rng.integers(0, len(x), len(x))]) for _ in range(resamples)]
+    samples = x[np.random.default_rng(seed).integers(0, len(x), (resamples, len(x)))]  # one resample per row
+    stats = trim_mean(samples, 0.25, axis=1)
     return float(np.percentile(stats, 2.5)), float(np.percentile(stats, 97.5))
 
 

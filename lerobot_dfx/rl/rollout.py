@@ -13,6 +13,7 @@ from typing import Protocol
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from lerobot_dfx.devices import randn
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
@@ -35,9 +36,12 @@ class BasePolicy:
         self.n_obs_steps = base.n_obs_steps
         self.generator = torch.Generator().manual_seed(seed)
 
+    def initial_noise(self, batch: int) -> Tensor:
+        """The base's initial noise for `batch` observations: N(0, I) [batch, H, A] (a subclass may draw another)."""
+        return randn((batch, *self.base.noise_shape), self.generator, self.base.device)
+
     def act(self, observation):
-        batch = next(iter(observation.values())).shape[0]
-        noise = randn((batch, *self.base.noise_shape), self.generator, self.base.device)
+        noise = self.initial_noise(next(iter(observation.values())).shape[0])
         return self.base.to_env_action(self.base.sample(observation, noise)).cpu().numpy()
 
 
