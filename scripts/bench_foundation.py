@@ -16,11 +16,11 @@ import numpy as np
 import torch
 
 
-def make_base(path: str | None, steps: int | None):
+def make_base(path: str | None, steps: int | None, fast_sampling: bool = True):
     from lerobot_dfx.policies.frozen_base import FrozenBase
 
     if path and Path(path).is_dir():
-        return FrozenBase.from_pretrained(path, num_inference_steps=steps), path
+        return FrozenBase.from_pretrained(path, num_inference_steps=steps, fast_sampling=fast_sampling), path
     # Untrained default architecture, with identity-like stats.
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
     from lerobot.processor import make_default_pre_post_processors
@@ -32,7 +32,8 @@ def make_base(path: str | None, steps: int | None):
     cfg = build_policy_config(PretrainConfig(), feats)
     stats = {k: {"min": -np.ones(f["shape"]), "max": np.ones(f["shape"])} for k, f in feats.items()}
     pre, post = make_default_pre_post_processors(cfg, dataset_stats=stats)
-    return FrozenBase(DiffusionPolicy(cfg), pre, post, num_inference_steps=steps), "untrained default architecture"
+    return (FrozenBase(DiffusionPolicy(cfg), pre, post, num_inference_steps=steps, fast_sampling=fast_sampling),
+            "untrained default architecture")
 
 
 def time_it(fn, repeats: int) -> float:

@@ -26,6 +26,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
 from lerobot_dfx.errors import CheckpointError, ConfigError, FeatureMismatchError
+from lerobot_dfx.policies.fast_sampling import TracedUNet, use_fast_mish
 from lerobot_dfx.policies.lerobot_internals import check_model, conditional_sample, global_conditioning
 
 SUPPORTED_TYPES = ("diffusion", "dfx_flow")
@@ -112,10 +113,14 @@ def _load_config(directory: Path, device: str, overrides: Mapping[str, object]):
 class FrozenBase:
     """A pretrained diffusion/flow policy with deterministic, noise-controlled, batched sampling.
 
-    Weights never receive gradients (requires_grad is off and sampling runs under no_grad).
+    Weights never receive gradients (requires_grad is off and sampling runs under no_grad). `fast_sampling`
+    replaces the U-Net's Mish modules by a vectorized one and samples through a frozen trace of the U-Net (equal
+    to float32 rounding, lerobot_dfx.policies.fast_sampling); False keeps LeRobot's modules as they are (the
+    benchmarks' reference side).
     """
 
-    def __init__(self, policy, preprocessor, postprocessor, num_inference_steps: int | None = None):
+    def __init__(self, policy, preprocessor, postprocessor, num_inference_steps: int | None = None,
+                 fast_sampling: bool = True):
         from lerobot.processor import NormalizerProcessorStep, UnnormalizerProcessorStep
 
         self.policy = policy.eval()
@@ -128,6 +133,10 @@ class FrozenBase:
         self._unnormalizer = next(s for s in postprocessor.steps if isinstance(s, UnnormalizerProcessorStep))
         self.model = policy.diffusion
         check_model(self.model)  # the LeRobot internals we call are still there, or a loud error now
+        self._unet = None
+        if fast_sampling:
+            use_fast_mish(self.model)
+            self._unet = TracedUNet(self.model.unet)
         if self.config.type == "diffusion":
             self.model.noise_scheduler = self._ddim_scheduler(self.config)
             self.config.noise_scheduler_type = "DDIM"
@@ -162,6 +171,7 @@ class FrozenBase:
         num_inference_steps: int | None = None,
         device: str = "cpu",
         revision: str | None = None,
+        fast_sampling: bool = True,
     ) -> FrozenBase:
         check_device(device)
         check_inference_steps(num_inference_steps)
@@ -184,7 +194,7 @@ class FrozenBase:
                 f"processors in {directory} (policy_preprocessor.json / policy_postprocessor.json and their "
                 f"stats) could not be loaded ({type(err).__name__}: {err})"
             ) from err
-        return cls(policy, pre, post, num_inference_steps=num_inference_steps)
+        return cls(policy, pre, post, num_inference_steps=num_inference_steps, fast_sampling=fast_sampling)
 
     # ---- shapes ----------------------------------------------------------------------------------------------
     @property
@@ -295,7 +305,7 @@ class FrozenBase:
         flat_noise = noise.reshape(-1, *self.noise_shape).to(self.device, torch.float32)
         if flat_cond.shape[0] != flat_noise.shape[0]:
             raise ValueError(f"noise leading dims {tuple(lead)} do not match {global_cond.shape[0]} observations")
-        trajectory = conditional_sample(self.model, flat_noise.shape[0], flat_cond, flat_noise)
+        trajectory = conditional_sample(self.model, flat_noise.shape[0], flat_cond, flat_noise, unet=self._unet)
         start = self.n_obs_steps - 1
         chunk = trajectory[:, start : start + self.n_action_steps]
         return chunk.reshape(*lead, self.n_action_steps, self.action_dim)

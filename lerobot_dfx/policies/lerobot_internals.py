@@ -56,6 +56,14 @@ def global_conditioning(model, batch: dict[str, Tensor]) -> Tensor:
     return model._prepare_global_conditioning(batch)
 
 
-def conditional_sample(model, batch_size: int, global_cond: Tensor, noise: Tensor) -> Tensor:
-    """The denoised trajectory [B, horizon, A] from an initial noise (LeRobot's DiffusionModel.conditional_sample)."""
-    return model.conditional_sample(batch_size, global_cond=global_cond, noise=noise)
+def conditional_sample(model, batch_size: int, global_cond: Tensor, noise: Tensor, unet=None) -> Tensor:
+    """The denoised trajectory [B, horizon, A] from an initial noise (LeRobot's DiffusionModel.conditional_sample).
+    `unet`: a stand-in for model.unet during this call only (the frozen base's TracedUNet)."""
+    if unet is None:
+        return model.conditional_sample(batch_size, global_cond=global_cond, noise=noise)
+    eager = model.unet
+    model.unet = unet
+    try:
+        return model.conditional_sample(batch_size, global_cond=global_cond, noise=noise)
+    finally:
+        model.unet = eager

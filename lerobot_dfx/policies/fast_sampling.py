@@ -1,0 +1,95 @@
+"""Faster sampling of the frozen base, equal to LeRobot's to float32 rounding.
+
+The built-in base's U-Net is small (272k parameters) and sampled at small batches (the fleet's 4 x 3 candidates,
+ten eval envs, a learner batch of 128), so its time goes to per-op overhead and to one slow kernel, not to
+arithmetic (scripts/bench_base_kernels.py):
+
+- **Mish.** PyTorch's CPU Mish kernel is scalar: on [128, 64, 8] activations it costs 261 us against 94 us for the
+  same function written with vectorized ops, and the U-Net calls it ~100 times per 4-step DDIM sample.
+  mish(x) = x tanh(softplus(x)), softplus(x) = log1p(exp(x)) below softplus's own threshold of 20 (above it softplus
+  returns x, and tanh is 1 in float32 either way). Relative difference to torch's mish: 2e-7.
+- **Module overhead.** `TracedUNet` runs the U-Net as a frozen TorchScript trace (one graph instead of ~150 Python
+  module calls per denoising step). It traces on the first call with that call's inputs, checks the trace against
+  the eager U-Net on them, and keeps the eager U-Net (with a warning) where tracing fails or disagrees. One trace
+  per device and input signature; batch sizes vary freely. TorchScript is deprecated in torch 2.11 (its
+  warnings are silenced here): when a torch drops it, tracing fails and sampling stays eager, as fast as before.
+  torch.compile is not the replacement on CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms
+  eager at B = 128, one thread), and its compile time (~35 s) would dominate a short run.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+
+import torch
+from torch import Tensor, nn
+
+logger = logging.getLogger(__name__)
+SOFTPLUS_THRESHOLD = 20.0
+TRACE_TOLERANCE = 1e-4  # largest |trace - eager| accepted on the first call's inputs (outputs are O(1) noise)
+
+
+def mish(x: Tensor) -> Tensor:
+    return x * torch.tanh(torch.log1p(torch.exp(x.clamp(max=SOFTPLUS_THRESHOLD))))
+
+
+class FastMish(nn.Mish):
+    """nn.Mish computed by `mish` (a subclass, so isinstance checks and the module tree stay as they were)."""
+
+    def forward(self, input: Tensor) -> Tensor:  # noqa: A002 - nn.Mish's signature
+        return mish(input)
+
+
+def use_fast_mish(module: nn.Module) -> int:
+    """Replace every nn.Mish inside `module` by FastMish, in place; returns how many were replaced."""
+    replaced = 0
+    for parent in module.modules():
+        for name, child in parent.named_children():
+            if type(child) is nn.Mish:
+                setattr(parent, name, FastMish())
+                replaced += 1
+    return replaced
+
+
+class TracedUNet(nn.Module):
+    """unet(x, timestep, global_cond) through a frozen TorchScript trace of `unet` (inference only: no gradients,
+    the weights are baked in, so a trace is made again if the U-Net moves to another device). It stands in for the
+    model's U-Net only during a sampling call (lerobot_internals.conditional_sample), so the policy's module tree
+    and state dict never hold it."""
+
+    def __init__(self, unet: nn.Module):
+        super().__init__()
+        self.unet = unet
+        self._traces: dict[tuple, torch.jit.ScriptModule | None] = {}
+
+    def forward(self, x: Tensor, timestep: Tensor, global_cond: Tensor | None = None) -> Tensor:
+        timestep = torch.as_tensor(timestep, device=x.device)
+        if timestep.ndim == 0:
+            timestep = timestep.expand(x.shape[0])
+        key = (x.device, x.dtype, timestep.dtype, global_cond is None)
+        if key not in self._traces:
+            self._traces[key] = self._trace(x, timestep, global_cond)
+        trace = self._traces[key]
+        if trace is None:
+            return self.unet(x, timestep, global_cond=global_cond)
+        return trace(x, timestep) if global_cond is None else trace(x, timestep, global_cond)
+
+    @torch.no_grad()
+    def _trace(self, x: Tensor, timestep: Tensor, global_cond: Tensor | None):
+        inputs = (x, timestep) if global_cond is None else (x, timestep, global_cond)
+        try:
+            with warnings.catch_warnings():  # torch.jit's deprecation notices and the tracer's constant-shape notes
+                warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                trace = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(self.unet.eval(), inputs,
+                                                                                          check_trace=False)))
+            gap = (trace(*inputs) - self.unet(*inputs)).abs().max().item()
+        except Exception as err:  # noqa: BLE001 - any tracing failure falls back to the eager U-Net
+            logger.warning("the base's U-Net could not be traced (%s: %s); sampling runs it eagerly",
+                           type(err).__name__, err)
+            return None
+        if not gap <= TRACE_TOLERANCE:
+            logger.warning("the traced U-Net differs from the eager one by %.1e; sampling runs it eagerly", gap)
+            return None
+        return trace

@@ -1,0 +1,74 @@
+"""Fast sampling of the frozen base: the vectorized Mish and the traced U-Net equal LeRobot's modules."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+import torch.nn.functional as F  # noqa: N812
+from conftest import random_history
+from torch import nn
+
+from lerobot_dfx.policies.fast_sampling import FastMish, TracedUNet, mish, use_fast_mish
+from lerobot_dfx.policies.frozen_base import FrozenBase
+
+
+def test_mish_equals_torch_mish_over_the_whole_range():
+    x = torch.cat([torch.linspace(-100, 100, 20001), torch.tensor([-1e4, -88.0, 19.99, 20.0, 20.01, 1e4])])
+    torch.testing.assert_close(mish(x), F.mish(x), rtol=1e-6, atol=1e-12)
+    assert mish(torch.tensor(float("inf"))).item() == float("inf")
+    x = torch.randn(64, requires_grad=True)
+    (grad,) = torch.autograd.grad(mish(x).sum(), x)
+    (reference,) = torch.autograd.grad(F.mish(x).sum(), x)
+    torch.testing.assert_close(grad, reference, rtol=1e-5, atol=1e-6)
+
+
+def test_use_fast_mish_replaces_every_mish_and_keeps_the_state_dict():
+    net = nn.Sequential(nn.Linear(3, 4), nn.Mish(), nn.Sequential(nn.Linear(4, 4), nn.Mish()), nn.Tanh())
+    keys = list(net.state_dict())
+    assert use_fast_mish(net) == 2
+    assert sum(type(m) is FastMish for m in net.modules()) == 2 and not any(type(m) is nn.Mish for m in net.modules())
+    assert list(net.state_dict()) == keys
+
+
+def test_fast_sampling_gives_lerobots_chunks_at_other_batch_sizes_than_the_trace(tiny_base_dir):
+    fast = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4)
+    reference = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4, fast_sampling=False)
+    g = torch.Generator().manual_seed(3)
+    for batch in (5, 2, 17):  # the trace is made at the first call's batch size (5)
+        obs = random_history(fast, batch, seed=batch)
+        noise = torch.randn(batch, *fast.noise_shape, generator=g)
+        torch.testing.assert_close(fast.sample(obs, noise), reference.sample(obs, noise), rtol=1e-5, atol=1e-5)
+    assert list(fast._unet._traces.values())[0] is not None  # the trace ran, not the eager fallback
+
+
+def test_the_trace_stands_in_only_during_a_call(tiny_base_dir):
+    base = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=2)
+    unet, keys = base.model.unet, list(base.policy.state_dict())
+    base.sample(random_history(base, 3), torch.randn(3, *base.noise_shape))
+    assert base.model.unet is unet and list(base.policy.state_dict()) == keys
+
+
+class Untraceable(nn.Module):
+    def forward(self, x, timestep, global_cond=None):
+        return {"sample": x}, "not a tensor"
+
+
+def test_a_unet_that_cannot_be_traced_runs_eagerly_with_a_warning(caplog):
+    traced = TracedUNet(Untraceable())
+    x = torch.randn(2, 8, 2)
+    with caplog.at_level(logging.WARNING):
+        out = traced(x, torch.tensor([3, 3]), torch.randn(2, 4))
+    assert out[0]["sample"] is x and "could not be traced" in caplog.text
+    assert traced(x, torch.tensor([3, 3]), torch.randn(2, 4))[1] == "not a tensor"  # stays eager, no second try
+
+
+@pytest.mark.parametrize("timestep", [3, torch.tensor(3)])
+def test_a_scalar_timestep_is_broadcast_over_the_batch(timestep):
+    class Echo(nn.Module):
+        def forward(self, x, t, global_cond=None):
+            return x + t.to(x.dtype)[:, None, None]
+
+    out = TracedUNet(Echo())(torch.zeros(4, 2, 1), timestep)
+    assert torch.equal(out, torch.full((4, 2, 1), 3.0))
