@@ -54,6 +54,7 @@ def test_paper_configs_hold_the_papers_hyperparameters(name):
     assert (a.hidden, a.gradient_steps, a.gamma, a.action_magnitude, a.ensemble_size, cfg.num_inference_steps) == PAPER[name]
     assert (a.lr, a.batch_size, a.layers, a.activation, a.target_entropy, a.tau, a.noise_critic_steps, cfg.n_envs) == (
         3e-4, 256, 3, "tanh", 0.0, 0.005, 10, 4)
+    assert a.backup_entropy and a.target_heads == 0  # the paper's soft TD target, the min over all K heads
     assert cfg.preset == "dfexpense" and cfg.exploration.m == 3 and cfg.exploration.p == 1
 
 

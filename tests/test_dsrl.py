@@ -32,7 +32,8 @@ def test_actor_log_prob_is_the_density_of_w_over_b_tanh_u():
 
 
 def test_td_target_bootstraps_through_truncation_but_not_through_a_terminal():
-    agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4, cfg=DSRLConfig(hidden=8, layers=1, ensemble_size=3, gamma=0.9))
+    cfg = DSRLConfig(hidden=8, layers=1, ensemble_size=3, gamma=0.9, target_heads=0, backup_entropy=True)  # the paper's
+    agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4, cfg=cfg)
     s_next, a_next = torch.randn(2, 3), torch.randn(2, 4)
     r, logp = torch.tensor([1.0, 1.0]), torch.tensor([0.5, 0.5])
     y = agent.td_target(r, s_next, a_next, logp, not_terminal=torch.tensor([0.0, 1.0]))
@@ -44,7 +45,8 @@ def test_td_target_bootstraps_through_truncation_but_not_through_a_terminal():
 def test_td_target_without_backup_entropy_is_the_plain_bellman_target():
     """backup_entropy=False: y = r + gamma (1 - terminal) min Q, whatever log pi is (the entropy stays in the
     actor's loss); both TD bootstraps."""
-    cfg = DSRLConfig(hidden=8, layers=1, ensemble_size=3, gamma=0.9, init_temperature=0.5, backup_entropy=False)
+    cfg = DSRLConfig(hidden=8, layers=1, ensemble_size=3, gamma=0.9, init_temperature=0.5, backup_entropy=False,
+                     target_heads=0)
     agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4, cfg=cfg)
     s_next, a_next, w_next = torch.randn(2, 3), torch.randn(2, 4), torch.randn(2, 4)
     r, logp, not_terminal = torch.tensor([0.0, 1.0]), torch.tensor([-20.0, 3.0]), torch.tensor([1.0, 0.0])
@@ -143,7 +145,7 @@ def test_each_distillation_step_uses_one_of_a_rows_pairs_at_random():
 
 
 def test_critic_step_is_the_td_formula_with_the_base_only_on_bootstrapping_rows(tiny_base):
-    agent = tiny_agent(tiny_base, gamma=0.9)
+    agent = tiny_agent(tiny_base, gamma=0.9, target_heads=0, backup_entropy=True)  # the paper's soft target, all K heads
     batch = synthetic_batch(tiny_base)
     assert 0 < batch["terminal"].sum() < len(batch["terminal"])
     # The formula by hand: w' ~ pi(s'), a' = pi_dp(s', w'), y = r + gamma (1 - d) [min_k Q^A_targ(s', a') - alpha log pi].
@@ -194,7 +196,7 @@ def test_train_round_runs_the_references_schedule(tiny_base):
 
 def test_round_path_gives_the_same_q_action_update_as_the_per_step_path(tiny_base):
     batch = synthetic_batch(tiny_base)
-    agents = {path: tiny_agent(tiny_base, update_path=path) for path in ("per_step", "round")}
+    agents = {path: tiny_agent(tiny_base, update_path=path, target_heads=0) for path in ("per_step", "round")}
     for agent in agents.values():
         agent.update(batch, tiny_base, torch.Generator().manual_seed(5))
     for name in ("q_action", "q_action_target"):
@@ -204,7 +206,8 @@ def test_round_path_gives_the_same_q_action_update_as_the_per_step_path(tiny_bas
 
 
 def test_noise_critic_bootstrap_is_its_formula_and_calls_no_base(tiny_base):
-    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", distill_source="stored", gamma=0.9)
+    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", distill_source="stored", gamma=0.9,
+                       target_heads=0, backup_entropy=True)
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     with torch.no_grad():
         w_next, logp_next = agent.actor(batch["next_obs"], generator=torch.Generator().manual_seed(2))

@@ -26,7 +26,8 @@ algorithm:
   tau: 0.05
   action_magnitude: 1.5
   target_entropy: 0.0
-  init_temperature: 0.001
-  noise_critic_steps: 2
+  init_temperature: 0.01
+  noise_critic_steps: 1
   gradient_steps: 1
-  target_heads: 0
+  target_heads: 2
+  backup_entropy: false

@@ -24,8 +24,9 @@ algorithm:
   tau: 0.005
   action_magnitude: 1.0
   target_entropy: 0.0
-  init_temperature: 1.0  # the reference's start (the CPU default 0.001 is for the built-in budget)
+  init_temperature: 1.0  # the reference's start (the CPU default 0.01 is for the built-in budget)
   noise_critic_steps: 10
+  backup_entropy: true  # the paper's soft TD target (SAC's)
   target_heads: 0  # min over all K target heads, as the reference
   update_path: round  # the reference's schedule: the distillation steps once per training call
   distill_source: base  # fresh w ~ N(0, I) through the base at every distillation step, as the reference

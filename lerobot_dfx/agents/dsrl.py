@@ -63,15 +63,17 @@ class DSRLConfig(AlgorithmConfig):
     """DSRL-NA hyperparameters. The defaults are CPU-sized (2 cores) for the built-in task; the paper's GPU-sized
     values (width 2048, 20-30 gradient steps, 10 distillation steps, tau 0.005, ...) are in configs/dsrl/*.yaml.
 
-    Two defaults deviate from the paper on purpose, both measured on the built-in task. With 1 gradient step per
-    decision round instead of 20, the target critic must move faster (tau 0.05, not 0.005) for values to
-    propagate back over the ~12 decisions to the sparse reward. The temperature starts at 0.001, not the
-    reference's 1.0: Adam moves log alpha_ent by about lr per update, and the CPU budget is ~1,500 updates (24k
-    env steps), so from 1.0 it cannot fall far (measured: 1.0 -> 0.64 over 450 updates, 8k env steps) while the
-    entropy bonus (~10 nats per decision against a sparse reward of 1) makes up nearly all of Q (mean Q 43) and
-    eval success falls back (0.90 at 4k env steps, 0.66 at 8k; one seed, 50 episodes). From 0.001 it moves both ways in its
-    lr-bounded range (0.001 -> 0.0011 -> 0.00055 over a 24k run). The paper configs (configs/dsrl/*.yaml, 20-30
-    gradient steps per round) start at 1.0.
+    Defaults that deviate from the paper on purpose, each measured on the built-in task (README, "Where the CPU
+    defaults deviate"). With 1 gradient step per decision round instead of 20, the target critic must move faster
+    (tau 0.05, not 0.005) for values to propagate back over the ~12 decisions to the sparse reward. The TD
+    target leaves out the entropy bonus (`backup_entropy`), the temperature starts at 0.01 (reference: 1.0), the
+    TD min takes a random pair of target heads, and 1 distillation step follows each gradient step: together (the
+    Lift CPU recipe, docs/results/lift_learner/) the main job's stochastic evaluation stayed in 0.86-0.99 from 8k
+    env steps on 3 seeds (AUC IQM 0.83 [0.82, 0.84], final IQM 0.95 [0.92, 0.99]) where the paper's soft target
+    with temperature 0.001, all 10 heads and 2 distillation steps swung in 0.60-0.99 (AUC IQM 0.76 [0.73, 0.77],
+    final 0.87 [0.74, 0.98]; docs/results/builtin_defaults/). From 1.0 the temperature cannot fall far over the
+    CPU budget (~1,500 updates; Adam moves log alpha_ent by about lr per update). The paper configs
+    (configs/dsrl/*.yaml, 20-30 gradient steps per round) keep the paper's values.
     """
 
     # Hidden width of the actor and both critics (paper: 2048; HalfCheetah 1024).
@@ -94,15 +96,15 @@ class DSRLConfig(AlgorithmConfig):
     action_magnitude: float = 1.5
     # SAC target entropy of w / b (paper: 0).
     target_entropy: float = 0.0
-    # Initial SAC temperature, learned from there (reference: 1.0; see the class docstring for 0.001 on CPU).
-    init_temperature: float = 0.001
+    # Initial SAC temperature, learned from there (reference: 1.0; see the class docstring for 0.01 on CPU).
+    init_temperature: float = 0.01
     # Q^W distillation steps per training call, each on a fresh replay batch (paper: 10 per call of 20-30 steps).
-    noise_critic_steps: int = 2
+    noise_critic_steps: int = 1
     # Gradient steps per decision round of the fleet (paper: 20; Lift 30).
     gradient_steps: int = 1
-    # Heads in the TD target's min: 0 = all K (DSRL-NA), n = n heads drawn at random per update (REDQ-style, less
-    # pessimistic with a large K).
-    target_heads: int = 0
+    # Heads in the TD target's min: 0 = all K (DSRL-NA's), n = n heads drawn at random per update (REDQ-style, less
+    # pessimistic with a large K; ResFiT's reference uses a random pair).
+    target_heads: int = 2
     # 'round': the reference's schedule (train_round: distillation once per call); 'per_step': distillation in
     # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
     update_path: str = "round"
@@ -118,11 +120,11 @@ class DSRLConfig(AlgorithmConfig):
     # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
     td_bootstrap: str = "action_critic"
     # The entropy bonus in the TD target (SAC's soft value, the paper's): y = r + gamma [min Q - alpha_ent log pi].
-    # False: y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's `backup_entropy`). With a
-    # positive entropy every non-terminal decision earns alpha_ent H, so where success ends the episode
-    # (terminate_on_success, the CPU task configs) the soft value of not succeeding grows past the sparse reward of
-    # 1 (see README, "The learner").
-    backup_entropy: bool = True
+    # False (the default): y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's
+    # `backup_entropy`). With a positive entropy every non-terminal decision earns alpha_ent H, so where success
+    # ends the episode (the built-in task, terminate_on_success in the CPU task configs) the soft value of not
+    # succeeding grows past the sparse reward of 1 (see README, "The learner").
+    backup_entropy: bool = False
     # The noise actor's initialization: 'prior' (state-independent, samples with N(0, I)'s variance: the untrained
     # actor acts like the base fed plain noise) or 'default' (PyTorch's, as the reference). See NoiseActor.
     actor_init: str = "prior"
