@@ -5,16 +5,17 @@ paths alike).
 One decision round of the fleet = what the trainer does after N agents decided: `gradient_steps` updates (the
 paths below all take the same widths, ensemble, batch, gradient_steps and noise_critic_steps from DSRLConfig):
 
-- per_step: the earlier update (update_path='per_step'): every gradient step runs Q^A TD, noise_critic_steps
-  distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through the base per
-  step at the defaults).
-- default (paper-exact): the reference's schedule (update_path='round', distill_source='base'): gradient steps,
-  then the distillation once per round on fresh batches, pairs fresh through the base.
-- stored (option): the same schedule with distillation pairs stored in the replay rows (distill_source='stored',
-  pairs_per_row P): no base call in the distillation. The collector makes the pairs of its N new rows in its own
-  base call of the decision (N x M candidates plus N x P pair rows); the round pays that call's marginal cost,
-  measured in the round: time(base over N x (M + P) rows) - time(base over N x M rows).
-- noise_critic (approximation): stored plus td_bootstrap='noise_critic' (no base call in a gradient step).
+- per_step (the reference): the earlier update (update_path='per_step') on the base as LeRobot's modules run it
+  (fast_sampling off), at its own default of 2 distillation steps inside every gradient step (or the --config's):
+  Q^A TD, the distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through
+  the base per gradient step).
+- default: DSRLConfig's defaults on the fast-sampling base (lerobot_dfx/policies/fast_sampling.py): the
+  reference's schedule (gradient steps, then the distillation once per round on fresh batches) with the default
+  distill_source. With 'stored' the pairs come from the replay rows (P per row, made in the collection's own base
+  call of the decision: N x M candidates plus N x P pair rows); the round pays that call's marginal cost, measured
+  in the round: time(base over N x (M + P) rows) - time(base over N x M rows).
+- exact: the same with distill_source='base' (fresh pairs through the base at every distillation step).
+- noise_critic (approximation): stored pairs plus td_bootstrap='noise_critic' (no base call in a gradient step).
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
         [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
@@ -35,25 +36,27 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import make_base  # noqa: E402
 
-from lerobot_dfx.agents.distillation import sample_with_pairs  # noqa: E402
+from lerobot_dfx.agents.distillation import distillation_pairs, sample_with_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
 from lerobot_dfx.exploration.config import DFExpEnseConfig  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 from lerobot_dfx.policies.frozen_base import check_device  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
-PATHS = {
-    "per_step": dict(update_path="per_step"),
-    "default": dict(),
-    "stored": dict(distill_source="stored"),
-    "noise_critic": dict(distill_source="stored", td_bootstrap="noise_critic"),
+EARLIER_NOISE_CRITIC_STEPS = 2  # the CPU default of the update path that per_step keeps (before issue 13)
+PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling)
+    "per_step": (dict(update_path="per_step"), False),
+    "default": (dict(), True),
+    "exact": (dict(distill_source="base"), True),
+    "noise_critic": (dict(distill_source="stored", td_bootstrap="noise_critic"), True),
 }
 
 
-def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, generator) -> ReplayBuffer:
-    """A replay buffer of synthetic rows (random features, chunks in [-1, 1], sparse rewards), with pairs."""
+def filled_buffer(pairs: int, base, dims, rows: int, terminal_fraction: float, generator) -> ReplayBuffer:
+    """A replay buffer of synthetic rows (random features, chunks in [-1, 1], sparse rewards), with `pairs`
+    distillation pairs per row (paths that draw fresh pairs ignore them)."""
     noise_dim = dims["noise_shape"][0] * dims["noise_shape"][1]
-    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=agent.pairs_per_row,
+    buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=pairs,
                           device=base.device)
     for start in range(0, rows, 256):
         n = min(256, rows - start)
@@ -64,7 +67,8 @@ def filled_buffer(agent, base, dims, rows: int, terminal_fraction: float, genera
                    reward=(torch.rand(n, generator=generator) < 0.1).float(),
                    next_obs=torch.randn(n, dims["obs_dim"], generator=generator), terminal=terminal,
                    truncated=torch.zeros(n, dtype=torch.bool), executed=torch.full((n,), 4),
-                   nsteps=torch.ones(n, dtype=torch.long), **agent.distillation_pairs(obs, base, generator))
+                   nsteps=torch.ones(n, dtype=torch.long),
+                   **distillation_pairs(base, obs, base.noise_shape, generator, pairs=max(1, pairs)))
     return buffer
 
 
@@ -118,49 +122,60 @@ def main():
     parser.add_argument("--terminal-fraction", type=float, default=0.0,
                         help="share of terminal replay rows (their TD target needs no base call); 0 = worst case")
     parser.add_argument("--device", default="cpu", help="torch device of the base, the agents and the buffer")
+    parser.add_argument("--reference-noise-critic-steps", type=int, default=None,
+                        help="the per_step reference's distillation steps inside every gradient step (default: "
+                             "the --config's noise_critic_steps, else 2, the CPU default before issue 13)")
     parser.add_argument("--config", default=None,
                         help="a YAML file whose `algorithm:` section overrides DSRLConfig (e.g. configs/dsrl/lift.yaml)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     check_device(args.device)
-    base, source = make_base(args.base, args.steps)
-    base.policy.to(args.device)
+    bases = {fast: make_base(args.base, args.steps, fast_sampling=fast) for fast in (False, True)}
+    for base, _ in bases.values():
+        base.policy.to(args.device)
+    base, source = bases[True]
     dims = agent_dims(base)
     cfg = algorithm_config(args.config)
     agents = {}
-    for name, overrides in PATHS.items():
+    reference_steps = args.reference_noise_critic_steps
+    if reference_steps is None:
+        reference_steps = cfg.noise_critic_steps if args.config else EARLIER_NOISE_CRITIC_STEPS
+    for name, (overrides, _) in PATHS.items():
+        if name == "per_step":
+            overrides = {**overrides, "noise_critic_steps": reference_steps}
         torch.manual_seed(0)
         agents[name] = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"],
                                    dataclasses.replace(cfg, **overrides), device=base.device)
     g = torch.Generator().manual_seed(0)
-    buffer = filled_buffer(agents["stored"], base, dims, 4096, args.terminal_fraction, g)
+    pairs = max(a.pairs_per_row for a in agents.values())
+    buffer = filled_buffer(pairs, base, dims, 4096, args.terminal_fraction, g)
     m = DFExpEnseConfig().spec().m  # candidates per agent of the default exploration
     sync = torch.cuda.synchronize if base.device.type == "cuda" else (lambda: None)  # time the GPU's work, not its queue
-    rounds = {n: make_round(n, a, base, buffer, args.n_envs, m, g, sync) for n, a in agents.items()}
+    rounds = {n: make_round(n, a, bases[PATHS[n][1]][0], buffer, args.n_envs, m, g, sync) for n, a in agents.items()}
+    default = agents["default"].cfg
     print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, "
-          f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps}, noise_critic_steps "
-          f"{cfg.noise_critic_steps} per round; {agents['stored'].pairs_per_row} pairs per row (stored paths); fleet "
-          f"{args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
+          f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps} per round, "
+          f"noise_critic_steps {cfg.noise_critic_steps} per round (per_step: {reference_steps} per gradient step); default distill_source {default.distill_source!r} ({pairs} pairs per "
+          f"row where stored); fleet {args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
           f"torch threads {torch.get_num_threads()}" + (f"; device {base.device}" if base.device.type != "cpu" else "")
           + (f"; algorithm from {args.config}" if args.config else ""))
-    for fn in rounds.values():  # warm-up
+    for fn in rounds.values():  # warm-up (and the fast base's trace)
         fn()
     spent = dict.fromkeys(rounds, 0.0)
     for _ in range(args.rounds):  # interleaved: one round of each path in turn
         for name, fn in rounds.items():
             spent[name] += fn()
     rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
-    notes = {"per_step": "earlier update: distillation in every step, pairs through the base",
-             "default": "reference schedule, fresh pairs through the base (paper-exact)",
-             "stored": "option: reference schedule, stored pairs (+ this round's), base only for a'",
-             "noise_critic": "approximation, not a default: TD bootstrap through Q^W, no base in a step"}
+    notes = {"per_step": "the earlier update: distillation in every step, fresh pairs, LeRobot's U-Net modules",
+             "default": f"the default: reference schedule, distill_source {default.distill_source!r}, fast sampling",
+             "exact": "paper-exact sampling: reference schedule, fresh pairs through the base, fast sampling",
+             "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step"}
     for name in rounds:
         print(f"{name:>12}: {rate[name]:7.2f} updates/s  ({spent[name] / args.rounds * 1e3:6.1f} ms/round; "
               f"{notes[name]})")
-    print(f"stored-pairs option speedup: {rate['stored'] / rate['per_step']:.2f}x; "
+    print(f"fresh-pairs (paper-exact sampling) speedup: {rate['exact'] / rate['per_step']:.2f}x; "
           f"noise_critic (approximation) speedup: {rate['noise_critic'] / rate['per_step']:.2f}x")
     print(f"learner speedup: {rate['default'] / rate['per_step']:.2f}x")
-
 
 if __name__ == "__main__":
     main()
