@@ -40,6 +40,7 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     fast, source = make_base(args.base, args.steps)
+    fast._unet.trace_after = 0  # a finetune's steady state: traced from the start (it traces after ~60 samples)
     reference = make_base(args.base, args.steps, fast_sampling=False)[0]
     print(f"base: {source}; DDIM {fast.num_inference_steps}; torch threads {torch.get_num_threads()}")
     obs_dim = agent_dims(fast)["obs_dim"]

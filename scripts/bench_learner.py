@@ -133,6 +133,7 @@ def main():
     bases = {fast: make_base(args.base, args.steps, fast_sampling=fast) for fast in (False, True)}
     for base, _ in bases.values():
         base.policy.to(args.device)
+    bases[True][0]._unet.trace_after = 0  # a finetune's steady state: traced from the start (after ~60 samples)
     base, source = bases[True]
     dims = agent_dims(base)
     cfg = algorithm_config(args.config)

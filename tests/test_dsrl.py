@@ -255,7 +255,7 @@ def test_replay_rows_keep_their_distillation_pairs(tiny_base):
 @pytest.mark.parametrize("field, value", [
     ("lr", 0.0), ("batch_size", 0), ("gamma", 0.0), ("gamma", 1.5), ("tau", 0.0), ("tau", 1.01),
     ("action_magnitude", -1.0), ("hidden", 0), ("layers", 0), ("ensemble_size", 0), ("gradient_steps", -1),
-    ("noise_critic_steps", -1), ("target_heads", 11), ("target_heads", -1), ("init_temperature", 0.0),
+    ("noise_critic_steps", -1), ("target_heads", -1), ("init_temperature", 0.0),
     ("target_entropy", float("nan")), ("activation", "gelu"), ("update_path", "fast"), ("distill_source", "x"),
     ("td_bootstrap", "q"), ("batch_size", 2.5), ("pairs_per_row", 0), ("backup_entropy", "no"),
 ])
@@ -263,3 +263,12 @@ def test_config_rejects_bad_values(field, value):
     with pytest.raises(ConfigError, match=field):
         DSRLConfig(**{field: value})
     assert dataclasses.replace(DSRLConfig(), gamma=1.0, tau=1.0, target_heads=10, noise_critic_steps=0)
+
+
+def test_target_heads_at_or_above_k_take_the_min_over_all_heads():
+    """The default random pair on a 1-head ensemble (or any n >= K) is the plain min: no config error."""
+    assert DSRLConfig(ensemble_size=1).target_heads == 2
+    agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4,
+                        cfg=DSRLConfig(hidden=8, layers=1, ensemble_size=3, target_heads=5))
+    q = torch.randn(6, 3)
+    torch.testing.assert_close(agent._min_heads(q, torch.Generator().manual_seed(0)), q.amin(-1))

@@ -34,6 +34,7 @@ def test_use_fast_mish_replaces_every_mish_and_keeps_the_state_dict():
 
 def test_fast_sampling_gives_lerobots_chunks_at_other_batch_sizes_than_the_trace(tiny_base_dir):
     fast = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4)
+    fast._unet.trace_after = 0  # trace on the first call
     reference = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4, fast_sampling=False)
     g = torch.Generator().manual_seed(3)
     for batch in (5, 2, 17):  # the trace is made at the first call's batch size (5)
@@ -45,6 +46,7 @@ def test_fast_sampling_gives_lerobots_chunks_at_other_batch_sizes_than_the_trace
 
 def test_the_trace_stands_in_only_during_a_call(tiny_base_dir):
     base = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=2)
+    base._unet.trace_after = 0
     unet, keys = base.model.unet, list(base.policy.state_dict())
     base.sample(random_history(base, 3), torch.randn(3, *base.noise_shape))
     assert base.model.unet is unet and list(base.policy.state_dict()) == keys
@@ -56,7 +58,7 @@ class Untraceable(nn.Module):
 
 
 def test_a_unet_that_cannot_be_traced_runs_eagerly_with_a_warning(caplog):
-    traced = TracedUNet(Untraceable())
+    traced = TracedUNet(Untraceable(), trace_after=0)
     x = torch.randn(2, 8, 2)
     with caplog.at_level(logging.WARNING):
         out = traced(x, torch.tensor([3, 3]), torch.randn(2, 4))
@@ -70,5 +72,16 @@ def test_a_scalar_timestep_is_broadcast_over_the_batch(timestep):
         def forward(self, x, t, global_cond=None):
             return x + t.to(x.dtype)[:, None, None]
 
-    out = TracedUNet(Echo())(torch.zeros(4, 2, 1), timestep)
+    out = TracedUNet(Echo(), trace_after=0)(torch.zeros(4, 2, 1), timestep)
     assert torch.equal(out, torch.full((4, 2, 1), 3.0))
+
+
+def test_the_trace_is_made_after_trace_after_eager_calls():
+    class Double(nn.Module):
+        def forward(self, x, t, global_cond=None):
+            return 2 * x
+
+    unet, x, t = TracedUNet(Double(), trace_after=3), torch.ones(2, 4, 1), torch.tensor([1, 1])
+    for _ in range(3):
+        assert torch.equal(unet(x, t), 2 * x) and not unet._traces
+    assert torch.equal(unet(x, t), 2 * x) and isinstance(next(iter(unet._traces.values())), torch.jit.ScriptModule)

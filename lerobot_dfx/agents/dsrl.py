@@ -103,7 +103,7 @@ class DSRLConfig(AlgorithmConfig):
     # Gradient steps per decision round of the fleet (paper: 20; Lift 30).
     gradient_steps: int = 1
     # Heads in the TD target's min: 0 = all K (DSRL-NA's), n = n heads drawn at random per update (REDQ-style, less
-    # pessimistic with a large K; ResFiT's reference uses a random pair).
+    # pessimistic with a large K; ResFiT's reference uses a random pair); n >= K: all K.
     target_heads: int = 2
     # 'round': the reference's schedule (train_round: distillation once per call); 'per_step': distillation in
     # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
@@ -135,7 +135,6 @@ class DSRLConfig(AlgorithmConfig):
             at_least(self, name, 1)
         for name in ("gradient_steps", "noise_critic_steps", "target_heads"):
             at_least(self, name, 0)
-        in_range(self, "target_heads", 0, self.ensemble_size)
         in_range(self, "gamma", 0, 1, low_open=True)
         in_range(self, "tau", 0, 1, low_open=True)
         finite(self, "target_entropy")

@@ -9,9 +9,12 @@ arithmetic (scripts/bench_base_kernels.py):
   mish(x) = x tanh(softplus(x)), softplus(x) = log1p(exp(x)) below softplus's own threshold of 20 (above it softplus
   returns x, and tanh is 1 in float32 either way). Relative difference to torch's mish: 2e-7.
 - **Module overhead.** `TracedUNet` runs the U-Net as a frozen TorchScript trace (one graph instead of ~150 Python
-  module calls per denoising step). It traces on the first call with that call's inputs, checks the trace against
-  the eager U-Net on them, and keeps the eager U-Net (with a warning) where tracing fails or disagrees. One trace
-  per device and input signature; batch sizes vary freely. TorchScript is deprecated in torch 2.11 (its
+  module calls per denoising step: 2.5 ms instead of 4.0 ms per call at B = 12). Tracing costs ~0.3 s, so it
+  happens only once a base has made TRACE_AFTER eager U-Net calls (~60 samples of 4 DDIM steps, where the trace
+  has paid for itself): a finetune traces in its first seconds, a short-lived base (a test, a quick eval) never
+  pays for it. It traces with that call's inputs, checks the trace against the eager U-Net on them, and keeps the
+  eager U-Net (with a warning) where tracing fails or disagrees. One trace per device and input signature; batch
+  sizes vary freely. TorchScript is deprecated in torch 2.11 (its
   warnings are silenced here): when a torch drops it, tracing fails and sampling stays eager, as fast as before.
   torch.compile is not the replacement on CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms
   eager at B = 128, one thread), and its compile time (~35 s) would dominate a short run.
@@ -27,6 +30,7 @@ from torch import Tensor, nn
 
 logger = logging.getLogger(__name__)
 SOFTPLUS_THRESHOLD = 20.0
+TRACE_AFTER = 256  # eager U-Net calls before the trace (0.3 s to make, ~1.5 ms saved per call)
 TRACE_TOLERANCE = 1e-4  # largest |trace - eager| accepted on the first call's inputs (outputs are O(1) noise)
 
 
@@ -58,20 +62,22 @@ class TracedUNet(nn.Module):
     model's U-Net only during a sampling call (lerobot_internals.conditional_sample), so the policy's module tree
     and state dict never hold it."""
 
-    def __init__(self, unet: nn.Module):
+    def __init__(self, unet: nn.Module, trace_after: int = TRACE_AFTER):
         super().__init__()
-        self.unet = unet
+        self.unet, self.trace_after = unet, trace_after
         self._traces: dict[tuple, torch.jit.ScriptModule | None] = {}
+        self._eager_calls: dict[tuple, int] = {}
 
     def forward(self, x: Tensor, timestep: Tensor, global_cond: Tensor | None = None) -> Tensor:
         timestep = torch.as_tensor(timestep, device=x.device)
         if timestep.ndim == 0:
             timestep = timestep.expand(x.shape[0])
         key = (x.device, x.dtype, timestep.dtype, global_cond is None)
-        if key not in self._traces:
+        if key not in self._traces and self._eager_calls.get(key, 0) >= self.trace_after:
             self._traces[key] = self._trace(x, timestep, global_cond)
-        trace = self._traces[key]
+        trace = self._traces.get(key)
         if trace is None:
+            self._eager_calls[key] = self._eager_calls.get(key, 0) + 1
             return self.unet(x, timestep, global_cond=global_cond)
         return trace(x, timestep) if global_cond is None else trace(x, timestep, global_cond)
 
