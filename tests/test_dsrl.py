@@ -228,8 +228,10 @@ def test_zero_noise_critic_steps_work(tiny_base, path):
 
 
 def test_the_temperature_adapts_from_the_references_start(tiny_base):
-    # lr 3e-3 for 100 rounds moves log alpha as far as 1e-3 for 300 would; stored pairs spare the base calls.
-    agent = tiny_agent(tiny_base, init_temperature=1.0, noise_critic_steps=1, lr=3e-3, distill_source="stored")
+    # lr 3e-3 for 100 rounds moves log alpha as far as 1e-3 for 300 would; stored pairs and the Q^W bootstrap
+    # spare every base call (the temperature's step does not depend on the TD target's path).
+    agent = tiny_agent(tiny_base, init_temperature=1.0, noise_critic_steps=1, lr=3e-3, distill_source="stored",
+                       td_bootstrap="noise_critic")
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     g = torch.Generator().manual_seed(0)
     for _ in range(100):
