@@ -14,10 +14,10 @@ arithmetic (scripts/bench_base_kernels.py):
   has paid for itself): a finetune traces in its first seconds, a short-lived base (a test, a quick eval) never
   pays for it. It traces with that call's inputs, checks the trace against the eager U-Net on them, and keeps the
   eager U-Net (with a warning) where tracing fails or disagrees. One trace per device and input signature; batch
-  sizes vary freely. TorchScript is deprecated in torch 2.11 (its
-  warnings are silenced here): when a torch drops it, tracing fails and sampling stays eager, as fast as before.
-  torch.compile is not the replacement on CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms
-  eager at B = 128, one thread), and its compile time (~35 s) would dominate a short run.
+  sizes vary freely. TorchScript is deprecated in torch 2.11 (its warnings are silenced here): when a torch
+  drops it, tracing fails and sampling stays eager, as fast as before. torch.compile is not the replacement on
+  CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms eager at B = 128, one thread), and its
+  compile time (~35 s) would dominate a short run.
 """
 
 from __future__ import annotations
