@@ -6,7 +6,8 @@
 #
 #   (a) finetune: `lerobot-dfx finetune --device=cuda --total_env_steps=4000`, the main job's built-in config
 #       (DSRL-NA + DF-ExpEnse, CPU-sized networks), evaluations at 0 and 4,000 env steps in both policy modes;
-#       the README's CPU run reached 1.00 / 1.00 at 4,000 env steps (100 episodes).
+#       the README's CPU run reads 0.45 / 0.49 there (100 episodes; it learns between 4k and 8k env steps), so
+#       this checks that the path runs and what it costs, not that it learns.
 #   (b) bench: scripts/bench_learner.py with the paper-sized Lift learner (configs/dsrl/lift.yaml's algorithm:
 #       width 2048, K 10, batch 256, 30 gradient steps and 10 noise-critic steps per round) on the GPU.
 #
