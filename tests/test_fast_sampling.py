@@ -32,10 +32,12 @@ def test_use_fast_mish_replaces_every_mish_and_keeps_the_state_dict():
     assert list(net.state_dict()) == keys
 
 
-def test_fast_sampling_gives_lerobots_chunks_at_other_batch_sizes_than_the_trace(tiny_base_dir):
-    fast = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4)
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_fast_sampling_gives_lerobots_chunks_at_other_batch_sizes_than_the_trace(kind, request):
+    folder = request.getfixturevalue("tiny_base_dir" if kind == "diffusion" else "tiny_flow_dir")
+    fast = FrozenBase.from_pretrained(folder, num_inference_steps=4)
     fast._unet.trace_after = 0  # trace on the first call
-    reference = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4, fast_sampling=False)
+    reference = FrozenBase.from_pretrained(folder, num_inference_steps=4, fast_sampling=False)
     g = torch.Generator().manual_seed(3)
     for batch in (5, 2, 17):  # the trace is made at the first call's batch size (5)
         obs = random_history(fast, batch, seed=batch)
