@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_foundation import make_base  # noqa: E402
+from bench_foundation import base_arguments, make_base  # noqa: E402
 
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 
@@ -33,14 +33,11 @@ def timed(fn, calls: int) -> float:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--base", default="outputs/bases/two_route")
-    parser.add_argument("--steps", type=int, default=4, help="DDIM steps (the finetune default is 4)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
+    base_arguments(parser)
     parser.add_argument("--rounds", type=int, default=30, help="timed rounds per batch size")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     fast, source = make_base(args.base, args.steps)
-    fast._unet.trace_after = 0  # a finetune's steady state: traced from the start (it traces after ~60 samples)
     reference = make_base(args.base, args.steps, fast_sampling=False)[0]
     print(f"base: {source}; DDIM {fast.num_inference_steps}; torch threads {torch.get_num_threads()}")
     obs_dim = agent_dims(fast)["obs_dim"]

@@ -16,7 +16,24 @@ import numpy as np
 import torch
 
 
+def base_arguments(parser: argparse.ArgumentParser) -> None:
+    """--base, --steps, --threads as the learner-side benchmarks take them (a finetune's defaults)."""
+    parser.add_argument("--base", default="outputs/bases/two_route")
+    parser.add_argument("--steps", type=int, default=4, help="DDIM steps (the finetune default is 4)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
+
+
 def make_base(path: str | None, steps: int | None, fast_sampling: bool = True):
+    """The base at `path` (or an untrained one of the default architecture) and its source. With fast sampling the
+    U-Net is traced from its first call: benchmarks time a long run's steady state (a finetune traces after ~60
+    samples)."""
+    base, source = _load_base(path, steps, fast_sampling)
+    if fast_sampling:
+        base._unet.trace_after = 0
+    return base, source
+
+
+def _load_base(path: str | None, steps: int | None, fast_sampling: bool):
     from lerobot_dfx.policies.frozen_base import FrozenBase
 
     if path and Path(path).is_dir():

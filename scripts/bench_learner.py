@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_foundation import make_base  # noqa: E402
+from bench_foundation import base_arguments, make_base  # noqa: E402
 
 from lerobot_dfx.agents.distillation import distillation_pairs, sample_with_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
@@ -114,11 +114,9 @@ def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator, s
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--base", default="outputs/bases/two_route")
-    parser.add_argument("--steps", type=int, default=4, help="DDIM steps (the finetune default is 4)")
+    base_arguments(parser)
     parser.add_argument("--n-envs", type=int, default=4, help="fleet size N: new replay rows per decision round")
     parser.add_argument("--rounds", type=int, default=40, help="timed decision rounds per path")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
     parser.add_argument("--terminal-fraction", type=float, default=0.0,
                         help="share of terminal replay rows (their TD target needs no base call); 0 = worst case")
     parser.add_argument("--device", default="cpu", help="torch device of the base, the agents and the buffer")
@@ -133,7 +131,6 @@ def main():
     bases = {fast: make_base(args.base, args.steps, fast_sampling=fast) for fast in (False, True)}
     for base, _ in bases.values():
         base.policy.to(args.device)
-    bases[True][0]._unet.trace_after = 0  # a finetune's steady state: traced from the start (after ~60 samples)
     base, source = bases[True]
     dims = agent_dims(base)
     cfg = algorithm_config(args.config)
