@@ -22,6 +22,7 @@ import sys
 from draccus.argparsing import ArgumentParser
 from draccus.help_formatter import SimpleHelpFormatter
 
+from lerobot_dfx.allocator import keep_freed_memory
 from lerobot_dfx.errors import DfxError
 
 
@@ -205,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     headless_rendering_default()
+    keep_freed_memory()  # CPU tensor ops reuse freed blocks instead of faulting in fresh pages (allocator.py)
     try:
         COMMANDS[command][0](rest)
     except DfxError as err:

@@ -21,6 +21,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import base_arguments, make_base  # noqa: E402
 
+from lerobot_dfx.allocator import keep_freed_memory  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 
 
@@ -36,6 +37,7 @@ def main():
     base_arguments(parser)
     parser.add_argument("--rounds", type=int, default=30, help="timed rounds per batch size")
     args = parser.parse_args()
+    keep_freed_memory()  # as the CLI does (lerobot_dfx/allocator.py); LEROBOT_DFX_MALLOC=0 leaves glibc's defaults
     torch.set_num_threads(args.threads)
     fast, source = make_base(args.base, args.steps)
     reference = make_base(args.base, args.steps, fast_sampling=False)[0]

@@ -26,6 +26,7 @@ from lerobot_dfx.agents.dsrl import (
     DSRLConfig,  # noqa: E402
     DSRLNAAgent,  # noqa: E402
 )
+from lerobot_dfx.allocator import keep_freed_memory  # noqa: E402
 from lerobot_dfx.envs import make_env, make_vector_env  # noqa: E402
 from lerobot_dfx.exploration.config import make_exploration  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
@@ -51,6 +52,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
     args = parser.parse_args()
+    keep_freed_memory()  # as the CLI does (lerobot_dfx/allocator.py); LEROBOT_DFX_MALLOC=0 leaves glibc's defaults
     torch.set_num_threads(args.threads)
     base, source = make_base(args.base, args.steps)
     cfg = DSRLConfig()

@@ -6,10 +6,10 @@ One decision round of the fleet = what the trainer does after N agents decided: 
 paths below all take the same widths, ensemble, batch, gradient_steps and noise_critic_steps from DSRLConfig):
 
 - per_step (the reference): the earlier update (update_path='per_step') on the base as LeRobot's modules run it
-  (fast_sampling off), at its own default of 2 distillation steps inside every gradient step (or the --config's):
+  (fast_sampling off) and on PyTorch's own tanh / LayerNorm kernels (fast layers off, agents/networks.py), at its own default of 2 distillation steps inside every gradient step (or the --config's):
   Q^A TD, the distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through
   the base per gradient step).
-- default: DSRLConfig's defaults on the fast-sampling base (lerobot_dfx/policies/fast_sampling.py): the
+- default: DSRLConfig's defaults with the fast layers, on the fast-sampling base (policies/fast_sampling.py): the
   reference's schedule (gradient steps, then the distillation once per round on fresh batches) with the default
   distill_source. With 'stored' the pairs come from the replay rows (P per row, made in the collection's own base
   call of the decision: N x M candidates plus N x P pair rows); the round pays that call's marginal cost, measured
@@ -19,6 +19,9 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
         [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
+
+All paths run in one process with the CLI's allocator setting (lerobot_dfx/allocator.py, on unless
+LEROBOT_DFX_MALLOC=0): it speeds up both sides, so the ratio measures the code alone.
 
 Prints one `updates/s` line per path and, last, `learner speedup: <x>x` (the default over per_step).
 """
@@ -38,13 +41,15 @@ from bench_foundation import base_arguments, make_base  # noqa: E402
 
 from lerobot_dfx.agents.distillation import distillation_pairs, sample_with_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
+from lerobot_dfx.agents.networks import set_fast_layers  # noqa: E402
+from lerobot_dfx.allocator import keep_freed_memory  # noqa: E402
 from lerobot_dfx.exploration.config import DFExpEnseConfig  # noqa: E402
 from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 from lerobot_dfx.policies.frozen_base import check_device  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
 EARLIER_NOISE_CRITIC_STEPS = 2  # the CPU default of the update path that per_step keeps (before issue 13)
-PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling)
+PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling and the agent's fast layers)
     "per_step": (dict(update_path="per_step"), False),
     "default": (dict(), True),
     "exact": (dict(distill_source="base"), True),
@@ -126,6 +131,7 @@ def main():
     parser.add_argument("--config", default=None,
                         help="a YAML file whose `algorithm:` section overrides DSRLConfig (e.g. configs/dsrl/lift.yaml)")
     args = parser.parse_args()
+    allocator = "glibc thresholds raised" if keep_freed_memory() else "allocator defaults"
     torch.set_num_threads(args.threads)
     check_device(args.device)
     bases = {fast: make_base(args.base, args.steps, fast_sampling=fast) for fast in (False, True)}
@@ -144,6 +150,7 @@ def main():
         torch.manual_seed(0)
         agents[name] = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"],
                                    dataclasses.replace(cfg, **overrides), device=base.device)
+        set_fast_layers(agents[name], PATHS[name][1])
     g = torch.Generator().manual_seed(0)
     pairs = max(a.pairs_per_row for a in agents.values())
     buffer = filled_buffer(pairs, base, dims, 4096, args.terminal_fraction, g)
@@ -155,7 +162,7 @@ def main():
           f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps} per round, "
           f"noise_critic_steps {cfg.noise_critic_steps} per round (per_step: {reference_steps} per gradient step); default distill_source {default.distill_source!r} ({pairs} pairs per "
           f"row where stored); fleet {args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
-          f"torch threads {torch.get_num_threads()}" + (f"; device {base.device}" if base.device.type != "cpu" else "")
+          f"torch threads {torch.get_num_threads()}; {allocator}" + (f"; device {base.device}" if base.device.type != "cpu" else "")
           + (f"; algorithm from {args.config}" if args.config else ""))
     for fn in rounds.values():  # warm-up (and the fast base's trace)
         fn()
@@ -164,7 +171,8 @@ def main():
         for name, fn in rounds.items():
             spent[name] += fn()
     rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
-    notes = {"per_step": "the earlier update: distillation in every step, fresh pairs, LeRobot's U-Net modules",
+    notes = {"per_step": "the earlier update: distillation in every step, fresh pairs, LeRobot's U-Net modules, "
+                         "PyTorch's tanh / LayerNorm",
              "default": f"the default: reference schedule, distill_source {default.distill_source!r}, fast sampling",
              "exact": "paper-exact sampling: reference schedule, fresh pairs through the base, fast sampling",
              "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step"}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_dfx.agents.networks import EnsembleMLP
+from lerobot_dfx.agents.networks import EnsembleLayerNorm, EnsembleMLP, FastLayerNorm, FastTanh, mlp, set_fast_layers
 
 
 def test_batched_ensemble_equals_each_head_as_a_separate_mlp():
@@ -33,3 +33,40 @@ def test_per_head_inputs():
     out = ens(x)
     torch.testing.assert_close(out[:, 0], ens.head(0)(x[0]).squeeze(-1), rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(out[:, 1], ens.head(1)(x[1]).squeeze(-1), rtol=1e-5, atol=1e-5)
+
+
+def _outputs_and_grads(net, x):
+    x = x.clone().requires_grad_(True)
+    out = net(x)
+    grads = torch.autograd.grad((out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum(),
+                                [x, *net.parameters()])
+    return out.detach(), grads
+
+
+def test_fast_layers_equal_pytorchs_own_forward_and_backward():
+    """FastTanh and layer_norm_affine (the default) against nn.Tanh / nn.LayerNorm's kernels, same weights: the
+    ensemble critic, the plain MLP (the actor) and per-head inputs, outputs and every gradient."""
+    torch.manual_seed(3)
+    cases = [(EnsembleMLP(k=4, in_dim=6, hidden=32, layers=3), torch.randn(17, 6)),
+             (mlp(6, 32, 5, 3), torch.randn(17, 6)),
+             (EnsembleMLP(k=2, in_dim=6, hidden=16, layers=2), torch.randn(2, 9, 6))]
+    for net, x in cases:
+        with torch.no_grad():  # affine weights away from their init, so their gradients are tested
+            for m in net.modules():
+                if isinstance(m, EnsembleLayerNorm | FastLayerNorm):
+                    m.weight.add_(torch.randn_like(m.weight) * 0.3)
+                    m.bias.add_(torch.randn_like(m.bias) * 0.3)
+        fast = _outputs_and_grads(net, 3 * x)
+        set_fast_layers(net, False)
+        native = _outputs_and_grads(net, 3 * x)
+        torch.testing.assert_close(fast[0], native[0], rtol=1e-5, atol=2e-6)
+        for g_fast, g_native in zip(fast[1], native[1], strict=True):
+            torch.testing.assert_close(g_fast, g_native, rtol=1e-4, atol=2e-5)
+
+
+def test_fast_tanh_saturates_like_tanh():
+    x = torch.tensor([-1e4, -30.0, -5.0, 0.0, 1e-8, 5.0, 30.0, 1e4, float("nan")])
+    y = FastTanh()(x)
+    torch.testing.assert_close(y[:-1], torch.tanh(x[:-1]), rtol=0, atol=3e-7)
+    assert torch.isnan(y[-1])
+    assert isinstance(FastTanh(), torch.nn.Tanh) and isinstance(FastLayerNorm(4), torch.nn.LayerNorm)

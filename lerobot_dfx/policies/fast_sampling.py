@@ -4,10 +4,11 @@ The built-in base's U-Net is small (272k parameters) and sampled at small batche
 ten eval envs, a learner batch of 128), so its time goes to per-op overhead and to one slow kernel, not to
 arithmetic (scripts/bench_base_kernels.py):
 
-- **Mish.** PyTorch's CPU Mish kernel is scalar: on [128, 64, 8] activations it costs 261 us against 94 us for the
-  same function written with vectorized ops, and the U-Net calls it ~100 times per 4-step DDIM sample.
-  mish(x) = x tanh(softplus(x)), softplus(x) = log1p(exp(x)) below softplus's own threshold of 20 (above it softplus
-  returns x, and tanh is 1 in float32 either way). Relative difference to torch's mish: 2e-7.
+- **Mish.** PyTorch's CPU Mish kernel is scalar, and so is its tanh (790 us on a [10, 128, 128] tensor where
+  sigmoid takes 180 us and a multiply 30 us). mish(x) = x tanh(softplus(x)) is computed without either: with
+  e = exp(x), tanh(log(1 + e)) = ((1 + e)^2 - 1) / ((1 + e)^2 + 1) = n / (n + 2), n = e (e + 2), so
+  mish(x) = x n / (n + 2); x is clamped at softplus's own threshold of 20 inside exp (mish(x) = x there in float32,
+  and e^2 stays finite). 176 us against 551 us for torch's mish on [128, 64, 8] activations; difference 1e-6.
 - **Module overhead.** `TracedUNet` runs the U-Net as a frozen TorchScript trace (one graph instead of ~150 Python
   module calls per denoising step: 2.5 ms instead of 4.0 ms per call at B = 12). Tracing costs ~0.3 s, so it
   happens only once a base has made TRACE_AFTER eager U-Net calls (~60 samples of 4 DDIM steps, where the trace
@@ -35,7 +36,9 @@ TRACE_TOLERANCE = 1e-4  # largest |trace - eager| accepted on the first call's i
 
 
 def mish(x: Tensor) -> Tensor:
-    return x * torch.tanh(torch.log1p(torch.exp(x.clamp(max=SOFTPLUS_THRESHOLD))))
+    e = torch.exp(x.clamp(max=SOFTPLUS_THRESHOLD))
+    n = e.add(2).mul_(e)  # (1 + e)^2 - 1
+    return n.div_(n + 2).mul_(x)
 
 
 class FastMish(nn.Mish):
