@@ -12,7 +12,9 @@ from lerobot_dfx.commands.demos import DemosConfig
 from lerobot_dfx.commands.evaluate import EvalConfig
 from lerobot_dfx.commands.finetune import FinetuneConfig
 from lerobot_dfx.commands.pretrain import PretrainConfig
+from lerobot_dfx.config_types import PolicyRef
 from lerobot_dfx.envs import TASKS
+from lerobot_dfx.validation import FieldError
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 KINDS = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "finetune": FinetuneConfig}
@@ -75,3 +77,13 @@ def test_bimanual_resfit_configs_hold_the_references_values(task):
     assert cfg.algo == "resfit" and cfg.task == task and r.action_scale == 0.2 and r.ensemble_size == 10
     assert (r.critic_lr, r.n_step, r.gamma, r.gradient_steps, r.offline_fraction, r.grad_clip) == (1e-4, 3, 0.99, 4, 0.5, 1.0)
     assert 1e-6 <= r.actor_lr <= 5e-6 and r.exploration_std == 0.05 and r.target_noise_clip == 0.3
+
+
+def test_eval_envs_default_is_one_env_per_episode_in_process_and_ten_in_subprocesses():
+    assert FinetuneConfig().eval_envs() == 100  # the built-in task: 100 episodes, one env each
+    assert FinetuneConfig(eval_episodes=30).eval_envs() == 30
+    assert FinetuneConfig(eval_episodes=500).eval_envs() == 100
+    assert FinetuneConfig(task="robomimic_lift", base=PolicyRef(path="x")).eval_envs() == 10  # robosuite: subprocesses
+    assert FinetuneConfig(eval_n_envs=7).eval_envs() == 7
+    with pytest.raises(FieldError, match="eval_n_envs"):
+        FinetuneConfig(eval_n_envs=-1)

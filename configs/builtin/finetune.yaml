@@ -10,7 +10,7 @@ total_env_steps: 24000
 learning_starts: 256
 eval_every: 4000
 eval_episodes: 100
-eval_n_envs: 10
+eval_n_envs: 0  # one env per episode (100): the episodes share every base call
 num_inference_steps: 4
 seed: 0
 torch_threads: 1

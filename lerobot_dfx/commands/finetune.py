@@ -29,6 +29,8 @@ from lerobot_dfx.validation import FieldError, at_least, not_a_file, one_of, req
 from lerobot_dfx.viz.rerun_stream import RerunConfig
 
 log = logging.getLogger(__name__)
+EVAL_ENVS_IN_PROCESS = 100  # eval_n_envs=0: one env per episode up to this many for in-process tasks
+EVAL_ENVS_SUBPROCESS = 10  # ... and this many for tasks whose envs run in subprocesses
 
 @dataclass
 class FinetuneConfig:
@@ -66,8 +68,11 @@ class FinetuneConfig:
     eval_every: int = 4_000
     # Episodes per evaluation (paper: 100).
     eval_episodes: int = 100
-    # Parallel envs of the evaluation vector env.
-    eval_n_envs: int = 10
+    # Parallel envs of the evaluation vector env; 0 (the default): one env per episode, up to 100, for tasks that run
+    # in-process (their episodes then start together and share every base call: 4.5x faster on the built-in task
+    # than 10 envs, whose episodes drift apart so that nearly every env step makes a small base call), 10 for tasks
+    # that run in subprocesses (robosuite). See `eval_envs`.
+    eval_n_envs: int = 0
     # How each evaluation runs the finetuned policy (exploration off), one evaluation per mode: 'stochastic' (DSRL:
     # a sample of the noise actor, the DSRL reference's metric; ResFiT: the residual with its exploration noise)
     # and/or 'deterministic' (DSRL: w = b tanh(mu(s)); ResFiT: the residual alone, the ResFiT reference's). The
@@ -123,9 +128,9 @@ class FinetuneConfig:
 
     def __post_init__(self):
         self._resolve_preset()
-        for name in ("n_envs", "total_env_steps", "eval_every", "eval_episodes", "eval_n_envs", "buffer_capacity"):
+        for name in ("n_envs", "total_env_steps", "eval_every", "eval_episodes", "buffer_capacity"):
             at_least(self, name, 1)
-        for name in ("learning_starts", "seed", "checkpoint_every", "cluster_size", "torch_threads"):
+        for name in ("learning_starts", "seed", "checkpoint_every", "cluster_size", "torch_threads", "eval_n_envs"):
             at_least(self, name, 0)
         at_least(self, "num_inference_steps", 1, none_ok=True)
         require(self, "eval_modes", bool(self.eval_modes) and set(self.eval_modes) <= set(POLICY_MODES)
@@ -184,6 +189,15 @@ class FinetuneConfig:
 
     def uses_demos(self) -> bool:
         return isinstance(self.algorithm, ResFiTConfig) and self.algorithm.offline_fraction > 0
+
+    def eval_envs(self) -> int:
+        """The evaluation's parallel envs: eval_n_envs, or for 0 one env per episode (at most 100) where the task
+        runs in-process and 10 where it runs in subprocesses."""
+        from lerobot_dfx.envs import get_task
+
+        if self.eval_n_envs:
+            return self.eval_n_envs
+        return EVAL_ENVS_SUBPROCESS if get_task(self.task).heavy else min(self.eval_episodes, EVAL_ENVS_IN_PROCESS)
 
     def run_dir(self) -> Path:
         algo = "" if self.algo == "dsrl" else f"{self.algo}_"

@@ -244,7 +244,7 @@ class Trainer:
         from lerobot_dfx.rl.videos import EpisodeVideoRecorder
 
         cfg = self.cfg
-        venv = make_vector_env(cfg.task, cfg.eval_n_envs, render_frames=cfg.eval_videos > 0, **cfg.env_kwargs)
+        venv = make_vector_env(cfg.task, cfg.eval_envs(), render_frames=cfg.eval_videos > 0, **cfg.env_kwargs)
         if not cfg.eval_videos:
             return venv
         return EpisodeVideoRecorder(venv, self.out / "videos", cfg.eval_videos, cfg.eval_episodes,
