@@ -3,7 +3,8 @@ episode ended (the rest of a chunk is dropped at an episode end), and agents tha
 are planned in one batched call.
 
 Evaluation gives each env a fixed quota of episodes decided up front, so short (often successful) episodes do
-not get over-counted by envs that finish early.
+not get over-counted by envs that finish early. An env past its quota is stepped with zero actions (a vector env
+steps all its envs) and plans no chunks: the base calls cover the episodes still running only.
 """
 
 from __future__ import annotations
@@ -85,14 +86,15 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
     queues: list[list[np.ndarray]] = [[] for _ in range(n)]
     returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
     results: list[EpisodeResult] = []
+    idle = np.zeros(venv.single_action_space.shape, dtype=np.float32)  # what an env past its quota is stepped with
     while (finished < quota).any():
-        need = [i for i in range(n) if not queues[i]]
+        need = [i for i in range(n) if not queues[i] and finished[i] < quota[i]]  # no chunks for envs past quota
         if need:
             hist = history.get()
             chunks = policy.act({k: v[need] for k, v in hist.items()})
             for j, i in enumerate(need):
                 queues[i] = list(chunks[j])
-        actions = np.stack([queues[i].pop(0) for i in range(n)]).astype(np.float32)
+        actions = np.stack([queues[i].pop(0) if queues[i] else idle for i in range(n)]).astype(np.float32)
         obs, reward, terminated, truncated, info = venv.step(actions)
         returns += reward
         lengths += 1
