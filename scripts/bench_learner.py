@@ -6,10 +6,10 @@ One decision round of the fleet = what the trainer does after N agents decided: 
 paths below all take the same widths, ensemble, batch, gradient_steps and noise_critic_steps from DSRLConfig):
 
 - per_step (the reference): the earlier update (update_path='per_step') on the base as LeRobot's modules run it
-  (fast_sampling off) and on PyTorch's own tanh / LayerNorm kernels (fast layers off, agents/networks.py), at its own default of 2 distillation steps inside every gradient step (or the --config's):
+  (fast_sampling off) and on PyTorch's own tanh kernel (fast tanh off, agents/networks.py), at its own default of 2 distillation steps inside every gradient step (or the --config's):
   Q^A TD, the distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through
   the base per gradient step).
-- default: DSRLConfig's defaults with the fast layers, on the fast-sampling base (policies/fast_sampling.py): the
+- default: DSRLConfig's defaults with the fast tanh, on the fast-sampling base (policies/fast_sampling.py): the
   reference's schedule (gradient steps, then the distillation once per round on fresh batches) with the default
   distill_source. With 'stored' the pairs come from the replay rows (P per row, made in the collection's own base
   call of the decision: N x M candidates plus N x P pair rows); the round pays that call's marginal cost, measured
@@ -172,7 +172,7 @@ def main():
             spent[name] += fn()
     rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
     notes = {"per_step": "the earlier update: distillation in every step, fresh pairs, LeRobot's U-Net modules, "
-                         "PyTorch's tanh / LayerNorm",
+                         "PyTorch's tanh",
              "default": f"the default: reference schedule, distill_source {default.distill_source!r}, fast sampling",
              "exact": "paper-exact sampling: reference schedule, fresh pairs through the base, fast sampling",
              "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step"}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_dfx.agents.networks import EnsembleLayerNorm, EnsembleMLP, FastLayerNorm, FastTanh, mlp, set_fast_layers
+from lerobot_dfx.agents.networks import FAST_TANH_MIN_SIZE, EnsembleMLP, FastTanh, mlp, set_fast_layers
 
 
 def test_batched_ensemble_equals_each_head_as_a_separate_mlp():
@@ -43,19 +43,16 @@ def _outputs_and_grads(net, x):
     return out.detach(), grads
 
 
-def test_fast_layers_equal_pytorchs_own_forward_and_backward():
-    """FastTanh and layer_norm_affine (the default) against nn.Tanh / nn.LayerNorm's kernels, same weights: the
-    ensemble critic, the plain MLP (the actor) and per-head inputs, outputs and every gradient."""
+def test_fast_tanh_equals_pytorchs_tanh_forward_and_backward():
+    """FastTanh (the default) against nn.Tanh's kernel, same weights: the ensemble critic at a size where the fast
+    path runs (4 heads x 100 rows x 128 >= FAST_TANH_MIN_SIZE), the plain MLP, per-head inputs; outputs and every
+    gradient."""
     torch.manual_seed(3)
-    cases = [(EnsembleMLP(k=4, in_dim=6, hidden=32, layers=3), torch.randn(17, 6)),
-             (mlp(6, 32, 5, 3), torch.randn(17, 6)),
-             (EnsembleMLP(k=2, in_dim=6, hidden=16, layers=2), torch.randn(2, 9, 6))]
+    cases = [(EnsembleMLP(k=4, in_dim=6, hidden=128, layers=3), torch.randn(100, 6)),
+             (mlp(6, 512, 5, 2), torch.randn(100, 6)),
+             (EnsembleMLP(k=2, in_dim=6, hidden=256, layers=2), torch.randn(2, 90, 6))]
     for net, x in cases:
-        with torch.no_grad():  # affine weights away from their init, so their gradients are tested
-            for m in net.modules():
-                if isinstance(m, EnsembleLayerNorm | FastLayerNorm):
-                    m.weight.add_(torch.randn_like(m.weight) * 0.3)
-                    m.bias.add_(torch.randn_like(m.bias) * 0.3)
+        assert all(n >= FAST_TANH_MIN_SIZE for n in _tanh_input_sizes(net, x))  # the fast path is what is tested
         fast = _outputs_and_grads(net, 3 * x)
         set_fast_layers(net, False)
         native = _outputs_and_grads(net, 3 * x)
@@ -64,9 +61,22 @@ def test_fast_layers_equal_pytorchs_own_forward_and_backward():
             torch.testing.assert_close(g_fast, g_native, rtol=1e-4, atol=2e-5)
 
 
-def test_fast_tanh_saturates_like_tanh():
-    x = torch.tensor([-1e4, -30.0, -5.0, 0.0, 1e-8, 5.0, 30.0, 1e4, float("nan")])
+def _tanh_input_sizes(net, x) -> list[int]:
+    sizes = []
+    hooks = [m.register_forward_hook(lambda _m, inp, _out: sizes.append(inp[0].numel()))
+             for m in net.modules() if isinstance(m, FastTanh)]
+    with torch.no_grad():
+        net(x)
+    for h in hooks:
+        h.remove()
+    return sizes
+
+
+def test_fast_tanh_saturates_like_tanh_and_small_inputs_take_pytorchs_kernel():
+    x = torch.tensor([-1e4, -30.0, -5.0, 0.0, 1e-8, 5.0, 30.0, 1e4, float("nan")]).repeat(FAST_TANH_MIN_SIZE)
     y = FastTanh()(x)
-    torch.testing.assert_close(y[:-1], torch.tanh(x[:-1]), rtol=0, atol=3e-7)
-    assert torch.isnan(y[-1])
-    assert isinstance(FastTanh(), torch.nn.Tanh) and isinstance(FastLayerNorm(4), torch.nn.LayerNorm)
+    torch.testing.assert_close(y[:8], torch.tanh(x[:8]), rtol=0, atol=3e-7)
+    assert torch.isnan(y[8])
+    small = torch.linspace(-3, 3, 11)
+    assert torch.equal(FastTanh()(small), torch.tanh(small))  # below the threshold: the very same kernel
+    assert isinstance(FastTanh(), torch.nn.Tanh)

@@ -5,12 +5,14 @@ heads cost one kernel per layer instead of K (no Python loop over heads). Layers
 as in DSRL's critics. Bias and matmul are one baddbmm, the per-head LayerNorm affine one addcmul (on 2 CPU cores
 these elementwise passes cost as much as the matmuls at width 128; scripts/bench_learner.py).
 
-**Fast layers** (on by default, `set_fast_layers(module, False)` gives PyTorch's own): on one CPU thread PyTorch's
-tanh kernel costs 790 us on a [10, 128, 128] activation where sigmoid costs 180 us and a multiply 30 us, and its
-LayerNorm forward 410 us where the same arithmetic written as mean / subtract / mean of squares / rsqrt costs
-156 us. `FastTanh` computes tanh(x) = 2 sigmoid(2x) - 1 (backward through PyTorch's tanh_backward on the output)
-and the LayerNorms run `layer_norm_affine`, one autograd function for normalization and affine with a hand-written
-backward. Same math, float32 rounding apart (outputs 5e-7, gradients 5e-6 on fixed inputs; tests/test_networks.py).
+**Fast tanh** (on by default, `set_fast_layers(module, False)` gives PyTorch's own): on one CPU thread PyTorch's
+tanh kernel costs 790 us on a [10, 128, 128] activation where sigmoid costs 180 us and a multiply 30 us, so
+`FastTanh` computes tanh(x) = 2 sigmoid(2x) - 1 (backward through PyTorch's tanh_backward on the output) on
+activations of at least FAST_TANH_MIN_SIZE elements; below that the autograd function's own overhead costs more
+than it saves (forward + backward measured: 309 vs 233 us at 20k elements, 408 vs 563 us at 82k). Same math,
+float32 rounding apart (tests/test_networks.py). A LayerNorm + affine written as one autograd function in plain
+ops was tried and dropped: no faster than PyTorch's layer_norm + addcmul once the allocator is set
+(lerobot_dfx/allocator.py).
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import math
 
 import torch
 from torch import Tensor, nn
+
+FAST_TANH_MIN_SIZE = 40_960  # elements: below, PyTorch's tanh kernel is faster than the autograd function
 
 
 class _Tanh(torch.autograd.Function):
@@ -36,57 +40,22 @@ class _Tanh(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
-class _LayerNormAffine(torch.autograd.Function):
-    """LayerNorm over the last dim, then weight * x_hat + bias (weight and bias broadcast against x)."""
-
-    @staticmethod
-    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> Tensor:
-        centred = x - x.mean(-1, keepdim=True)
-        rstd = torch.rsqrt(centred.square().mean(-1, keepdim=True).add_(eps))
-        x_hat = centred.mul_(rstd)
-        ctx.save_for_backward(x_hat, rstd, weight)
-        return torch.addcmul(bias, x_hat, weight)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):
-        x_hat, rstd, weight = ctx.saved_tensors
-        grad_weight = (grad * x_hat).sum_to_size(weight.shape) if ctx.needs_input_grad[1] else None
-        grad_bias = grad.sum_to_size(weight.shape) if ctx.needs_input_grad[2] else None
-        grad_x = None
-        if ctx.needs_input_grad[0]:  # d x_hat -> d x: rstd (g - mean(g) - x_hat mean(g x_hat))
-            g = grad * weight
-            grad_x = (g - g.mean(-1, keepdim=True)).sub_(x_hat * (g * x_hat).mean(-1, keepdim=True)).mul_(rstd)
-        return grad_x, grad_weight, grad_bias, None
-
-
-def layer_norm_affine(x: Tensor, weight: Tensor, bias: Tensor, eps: float = 1e-5) -> Tensor:
-    return _LayerNormAffine.apply(x, weight, bias, eps)
-
-
 class FastTanh(nn.Tanh):
-    """nn.Tanh through `_Tanh` (`fast = False`: PyTorch's kernel). A subclass: isinstance checks stay true."""
+    """nn.Tanh through `_Tanh` on large activations (`fast = False`: always PyTorch's kernel). A subclass:
+    isinstance checks stay true."""
 
     fast = True
 
     def forward(self, input: Tensor) -> Tensor:  # noqa: A002 - nn.Tanh's signature
-        return _Tanh.apply(input) if self.fast else torch.tanh(input)
-
-
-class FastLayerNorm(nn.LayerNorm):
-    """nn.LayerNorm (last dim, affine) through `layer_norm_affine` (`fast = False`: PyTorch's kernel)."""
-
-    fast = True
-
-    def forward(self, input: Tensor) -> Tensor:  # noqa: A002 - nn.LayerNorm's signature
-        if self.fast and self.elementwise_affine and self.bias is not None and len(self.normalized_shape) == 1:
-            return layer_norm_affine(input, self.weight, self.bias, self.eps)
-        return super().forward(input)
+        if self.fast and input.numel() >= FAST_TANH_MIN_SIZE:
+            return _Tanh.apply(input)
+        return torch.tanh(input)
 
 
 def set_fast_layers(module: nn.Module, enabled: bool) -> None:
-    """Switch every fast layer in `module` to its fast path or to PyTorch's own kernels (benchmarks' baseline)."""
+    """Switch every FastTanh in `module` to its fast path or to PyTorch's own kernel (benchmarks' baseline)."""
     for m in module.modules():
-        if isinstance(m, FastTanh | FastLayerNorm | EnsembleLayerNorm):
+        if isinstance(m, FastTanh):
             m.fast = enabled
 
 
@@ -97,7 +66,7 @@ def mlp(in_dim: int, hidden: int, out_dim: int, layers: int, activation: str = "
     mods: list[nn.Module] = []
     d = in_dim
     for _ in range(layers):
-        mods += [nn.Linear(d, hidden)] + ([FastLayerNorm(hidden)] if layer_norm else []) + [ACTIVATIONS[activation]()]
+        mods += [nn.Linear(d, hidden)] + ([nn.LayerNorm(hidden)] if layer_norm else []) + [ACTIVATIONS[activation]()]
         d = hidden
     mods.append(nn.Linear(d, out_dim))
     return nn.Sequential(*mods)
@@ -121,10 +90,7 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleLayerNorm(nn.Module):
-    """LayerNorm over features with a separate affine transform per head (`layer_norm_affine`; `fast = False`:
-    PyTorch's layer_norm and addcmul)."""
-
-    fast = True
+    """LayerNorm over features with a separate affine transform per head."""
 
     def __init__(self, k: int, dim: int):
         super().__init__()
@@ -133,8 +99,6 @@ class EnsembleLayerNorm(nn.Module):
         self.dim = dim
 
     def forward(self, x: Tensor) -> Tensor:
-        if self.fast:
-            return layer_norm_affine(x, self.weight, self.bias)
         return torch.addcmul(self.bias, torch.nn.functional.layer_norm(x, (self.dim,)), self.weight)  # one pass
 
 
