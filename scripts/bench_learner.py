@@ -6,7 +6,8 @@ One decision round of the fleet = what the trainer does after N agents decided: 
 paths below all take the same widths, ensemble, batch, gradient_steps and noise_critic_steps from DSRLConfig):
 
 - per_step (the reference): the earlier update (update_path='per_step') on the base as LeRobot's modules run it
-  (fast_sampling off) and on PyTorch's own tanh kernel (fast tanh off, agents/networks.py), at its own default of 2 distillation steps inside every gradient step (or the --config's):
+  (fast_sampling off) and on PyTorch's own tanh kernel (fast tanh off, agents/networks.py), at its own default
+  of 2 distillation steps inside every gradient step (or the --config's):
   Q^A TD, the distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through
   the base per gradient step).
 - default: DSRLConfig's defaults with the fast tanh, on the fast-sampling base (policies/fast_sampling.py): the
@@ -49,7 +50,7 @@ from lerobot_dfx.policies.frozen_base import check_device  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
 EARLIER_NOISE_CRITIC_STEPS = 2  # the CPU default of the update path that per_step keeps (before issue 13)
-PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling and the agent's fast layers)
+PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling and the agent's fast tanh)
     "per_step": (dict(update_path="per_step"), False),
     "default": (dict(), True),
     "exact": (dict(distill_source="base"), True),
