@@ -5,8 +5,8 @@ start, raised dynamically up to 32 MiB) with a fresh mmap and returns them to th
 top of the heap is trimmed back to the OS too. The learner's activations are such blocks (an ensemble layer's
 [10, 128, 128] float32 output is 640 KiB), so every op's output touched new pages: an out-of-place multiply cost
 105 us where the same op in place cost 28 us (the kernel's own time). With the mmap and trim thresholds raised,
-freed blocks are reused and the learner's ensemble layer (LayerNorm, affine, tanh, forward and backward) ran 1.7x
-faster (scripts/bench_learner.py measures the whole learner with and without it).
+freed blocks are reused and one ensemble layer's LayerNorm + affine + tanh, forward and backward, ran 1.7x faster
+(2.43 -> 1.41 ms; scripts/bench_learner.py with and without LEROBOT_DFX_MALLOC=0 measures the whole learner).
 
 The price: freed memory stays in the process (up to the trim threshold at the top of the heap) instead of going
 back to the OS at once. `LEROBOT_DFX_MALLOC=0` leaves glibc's defaults. The CLI and the benchmark scripts call

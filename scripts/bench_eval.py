@@ -23,7 +23,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import base_arguments, make_base  # noqa: E402
 
-from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
+from lerobot_dfx.agents.config import make_agent  # noqa: E402
+from lerobot_dfx.agents.dsrl import DSRLConfig  # noqa: E402
 from lerobot_dfx.allocator import keep_freed_memory  # noqa: E402
 from lerobot_dfx.commands.finetune import FinetuneConfig  # noqa: E402
 from lerobot_dfx.config_types import POLICY_MODES  # noqa: E402
@@ -52,8 +53,7 @@ def main():
     keep_freed_memory()  # as the CLI does (lerobot_dfx/allocator.py)
     torch.set_num_threads(args.threads)
     base, source = make_base(args.base, args.steps)
-    dims = agent_dims(base)
-    agent = DSRLNAAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], DSRLConfig())
+    agent = make_agent(DSRLConfig(), agent_dims(base))  # untrained: the prior actor
     default_envs = FinetuneConfig(eval_episodes=args.episodes).eval_envs()
     layouts = {"former": FORMER_EVAL_ENVS, "default": default_envs}
     venvs = {name: make_vector_env("two_route", n) for name, n in layouts.items()}

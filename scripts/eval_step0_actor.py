@@ -20,7 +20,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import base_arguments, make_base  # noqa: E402
 
-from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
+from lerobot_dfx.agents.config import make_agent  # noqa: E402
+from lerobot_dfx.agents.dsrl import DSRLConfig  # noqa: E402
 from lerobot_dfx.envs import make_vector_env  # noqa: E402
 from lerobot_dfx.policies.finetuned import FinetunedPolicy, agent_dims  # noqa: E402
 from lerobot_dfx.rl.rollout import BasePolicy, run_episodes, summarize  # noqa: E402
@@ -37,8 +38,7 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     base, source = make_base(args.base, args.steps)
-    dims = agent_dims(base)
-    agent = DSRLNAAgent(dims["obs_dim"], tuple(dims["noise_shape"]), dims["chunk_dim"], DSRLConfig())
+    agent = make_agent(DSRLConfig(), agent_dims(base))  # untrained: the prior actor
     venv = make_vector_env(args.task, args.n_envs)
     policies = {"untrained actor (stochastic)": lambda seed: FinetunedPolicy(base, agent, seed=seed),
                 "base fed N(0, I)": lambda seed: BasePolicy(base, seed=seed)}

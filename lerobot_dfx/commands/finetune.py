@@ -69,8 +69,8 @@ class FinetuneConfig:
     # Episodes per evaluation (paper: 100).
     eval_episodes: int = 100
     # Parallel envs of the evaluation vector env; 0 (the default): one env per episode, up to 100, for tasks that run
-    # in-process (their episodes then start together and share every base call: 4.5x faster on the built-in task
-    # than 10 envs, whose episodes drift apart so that nearly every env step makes a small base call), 10 for tasks
+    # in-process (their episodes then start together and share every base call: 6.3x faster on the built-in task
+    # than 10 envs, scripts/bench_eval.py, whose episodes drift apart so that nearly every env step makes a small base call), 10 for tasks
     # that run in subprocesses (robosuite). See `eval_envs`.
     eval_n_envs: int = 0
     # How each evaluation runs the finetuned policy (exploration off), one evaluation per mode: 'stochastic' (DSRL:
