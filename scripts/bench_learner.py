@@ -17,6 +17,9 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
   in the round: time(base over N x (M + P) rows) - time(base over N x M rows).
 - exact: the same with distill_source='base' (fresh pairs through the base at every distillation step).
 - noise_critic (approximation): stored pairs plus td_bootstrap='noise_critic' (no base call in a gradient step).
+- refreshed (approximation): stored pairs plus td_bootstrap='refreshed': a' kept per replay row, refresh_rows of them
+  remade in the collection's base call (agents/bootstrap.py); the round pays that call's marginal cost for the pairs
+  and the refreshed rows together, the refresher's own work (picking the rows, the actor's w') included.
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
         [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
@@ -40,6 +43,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import base_arguments, make_base  # noqa: E402
 
+from lerobot_dfx.agents.bootstrap import NextChunkRefresher  # noqa: E402
 from lerobot_dfx.agents.distillation import distillation_pairs, sample_with_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
 from lerobot_dfx.agents.networks import set_fast_layers  # noqa: E402
@@ -55,6 +59,7 @@ PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling and the agent
     "default": (dict(), True),
     "exact": (dict(distill_source="base"), True),
     "noise_critic": (dict(distill_source="stored", td_bootstrap="noise_critic"), True),
+    "refreshed": (dict(distill_source="stored", td_bootstrap="refreshed"), True),
 }
 
 
@@ -63,7 +68,7 @@ def filled_buffer(pairs: int, base, dims, rows: int, terminal_fraction: float, g
     distillation pairs per row (paths that draw fresh pairs ignore them)."""
     noise_dim = dims["noise_shape"][0] * dims["noise_shape"][1]
     buffer = ReplayBuffer(rows, dims["obs_dim"], noise_dim, dims["chunk_dim"], distill_pairs=pairs,
-                          device=base.device)
+                          device=base.device, next_chunks=True)
     for start in range(0, rows, 256):
         n = min(256, rows - start)
         obs = torch.randn(n, dims["obs_dim"], generator=generator).to(base.device)  # the base's pairs need it there
@@ -75,6 +80,8 @@ def filled_buffer(pairs: int, base, dims, rows: int, terminal_fraction: float, g
                    truncated=torch.zeros(n, dtype=torch.bool), executed=torch.full((n,), 4),
                    nsteps=torch.ones(n, dtype=torch.long),
                    **distillation_pairs(base, obs, base.noise_shape, generator, pairs=max(1, pairs)))
+    made = torch.arange(rows, device=base.device)  # every row with an a' (td_bootstrap='refreshed'; others ignore it)
+    buffer.set_next_chunks(made, torch.rand(rows, dims["chunk_dim"], generator=generator).to(base.device) * 2 - 1, 0)
     return buffer
 
 
@@ -97,19 +104,25 @@ def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator, s
     noises = torch.randn(n_envs, m, *base.noise_shape, generator=generator).to(buffer.device)
     rows = torch.arange(n_envs, device=buffer.device)
 
-    def pair_cost() -> float:
-        """The marginal seconds of this round's N new rows' pairs in the collection's base call."""
+    refresher = NextChunkRefresher(agent, buffer, agent.refresh_rows, generator) if agent.refresh_rows else None
+
+    def collection_cost() -> float:
+        """The marginal seconds of this round's N new rows' pairs and the refreshed rows' a' in the collection's
+        base call (with the refresher's own work)."""
         t = time.perf_counter()
-        base.sample_conditioned(s, noises)  # the collection's call without pairs
+        base.sample_conditioned(s, noises)  # the collection's call without them
         sync()
         without = time.perf_counter() - t
         t = time.perf_counter()
-        sample_with_pairs(base, s, noises, rows, agent.pairs_per_row, generator)  # ... and with them
+        refresh = refresher.requests() if refresher is not None else None
+        made = sample_with_pairs(base, s, noises, rows, agent.pairs_per_row, generator, extra=refresh)  # ... with
+        if refresh is not None:
+            refresher.store(made[2])
         sync()
         return time.perf_counter() - t - without
 
     def one_round() -> float:
-        extra = pair_cost() if agent.pairs_per_row else 0.0
+        extra = collection_cost() if agent.pairs_per_row or refresher is not None else 0.0
         t = time.perf_counter()
         agent.train_round(sample, base, generator)
         sync()
@@ -176,12 +189,14 @@ def main():
                          "PyTorch's tanh",
              "default": f"the default: reference schedule, distill_source {default.distill_source!r}, fast sampling",
              "exact": "paper-exact sampling: reference schedule, fresh pairs through the base, fast sampling",
-             "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step"}
+             "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step",
+             "refreshed": f"approximation: stored pairs, a' kept per row, {cfg.refresh_rows} remade per collection call"}
     for name in rounds:
         print(f"{name:>12}: {rate[name]:7.2f} updates/s  ({spent[name] / args.rounds * 1e3:6.1f} ms/round; "
               f"{notes[name]})")
     print(f"fresh-pairs (paper-exact sampling) speedup: {rate['exact'] / rate['per_step']:.2f}x; "
-          f"noise_critic (approximation) speedup: {rate['noise_critic'] / rate['per_step']:.2f}x")
+          f"noise_critic (approximation) speedup: {rate['noise_critic'] / rate['per_step']:.2f}x; "
+          f"refreshed (approximation) speedup: {rate['refreshed'] / rate['per_step']:.2f}x")
     print(f"learner speedup: {rate['default'] / rate['per_step']:.2f}x")
 
 if __name__ == "__main__":

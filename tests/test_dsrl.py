@@ -272,5 +272,21 @@ def test_target_heads_at_or_above_k_take_the_min_over_all_heads():
     assert DSRLConfig(ensemble_size=1).target_heads == 2
     agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4,
                         cfg=DSRLConfig(hidden=8, layers=1, ensemble_size=3, target_heads=5))
-    q = torch.randn(6, 3)
-    torch.testing.assert_close(agent._min_heads(q, torch.Generator().manual_seed(0)), q.amin(-1))
+    s_next, a_next, r, not_terminal = torch.randn(6, 3), torch.randn(6, 4), torch.rand(6), torch.ones(6)
+    q = agent.q_action_target(torch.cat([s_next, a_next], -1))
+    torch.testing.assert_close(agent.td_target(r, s_next, a_next, torch.zeros(6), not_terminal,
+                                               torch.Generator().manual_seed(0)), r + agent.cfg.gamma * q.amin(-1))
+
+
+def test_td_target_takes_the_min_over_a_random_pair_of_heads_computing_only_those():
+    """target_heads=2 (REDQ's pair): y = r + gamma min over the 2 heads a randperm of the generator draws, the same
+    value the full ensemble's output gives in those columns; only the drawn heads are computed."""
+    agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4,
+                        cfg=DSRLConfig(hidden=8, layers=2, ensemble_size=6, target_heads=2, gamma=0.9))
+    s_next, a_next, r, not_terminal = torch.randn(5, 3), torch.randn(5, 4), torch.rand(5), torch.ones(5)
+    x = torch.cat([s_next, a_next], -1)
+    heads = torch.randperm(6, generator=torch.Generator().manual_seed(3))[:2]
+    expected = r + 0.9 * agent.q_action_target(x)[:, heads].amin(-1)
+    y = agent.td_target(r, s_next, a_next, torch.zeros(5), not_terminal, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(y, expected)
+    assert agent.q_action_target(x, heads).shape == (5, 2)

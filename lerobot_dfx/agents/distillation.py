@@ -39,18 +39,29 @@ def distillation_pairs(base, s: Tensor, noise_shape: tuple[int, int], generator:
 
 @torch.no_grad()
 def sample_with_pairs(base, s: Tensor, noises: Tensor, pair_rows: Tensor, pairs: int,
-                      generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+                      generator: torch.Generator | None = None, extra: tuple[Tensor, Tensor] | None = None):
     """The candidates' chunks and the distillation pairs of the rows `pair_rows` of s, in one base call.
 
     s [n, C], noises [n, M, H, A] -> chunks [n, M, n_act, A] (what base.sample_conditioned(s, noises) gives) and
-    the pairs of s[pair_rows] as `distillation_pairs` returns them."""
+    the pairs of s[pair_rows] as `distillation_pairs` returns them (None when pairs is 0). `extra` = (conditions
+    [R, C], noises [R, H, A]) rides along in the same call (td_bootstrap='refreshed': lerobot_dfx.agents.bootstrap):
+    then a third item, their chunks [R, n_act, A], is returned."""
     n, m = noises.shape[:2]
-    w = _pair_noise(len(pair_rows), pairs, noises.shape[2:], noises.device, generator)
-    conds = torch.cat([s.repeat_interleave(m, 0), s[pair_rows].repeat_interleave(pairs, 0)])
-    flat = base.sample_conditioned(conds, torch.cat([noises.flatten(0, 1), w.flatten(0, 1)]))
-    chunks, pair_chunks = flat.split([n * m, len(pair_rows) * pairs])
-    return chunks.reshape(n, m, *flat.shape[1:]), {
+    w = _pair_noise(len(pair_rows), pairs, noises.shape[2:], noises.device, generator) if pairs else None
+    conds, flat_noises = [s.repeat_interleave(m, 0)], [noises.flatten(0, 1)]
+    if w is not None:
+        conds.append(s[pair_rows].repeat_interleave(pairs, 0))
+        flat_noises.append(w.flatten(0, 1))
+    if extra is not None:
+        conds.append(extra[0])
+        flat_noises.append(extra[1])
+    flat = base.sample_conditioned(torch.cat(conds), torch.cat(flat_noises))
+    sizes = [n * m, len(pair_rows) * pairs if pairs else 0, len(extra[0]) if extra is not None else 0]
+    chunks, pair_chunks, extra_chunks = flat.split(sizes)
+    made = None if w is None else {
         "distill_noise": w.flatten(2), "distill_chunk": pair_chunks.reshape(len(pair_rows), pairs, -1)}
+    out = chunks.reshape(n, m, *flat.shape[1:]), made
+    return out if extra is None else (*out, extra_chunks)
 
 
 def pick_pairs(batch: dict[str, Tensor], generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:

@@ -54,7 +54,7 @@ from lerobot_dfx.validation import at_least, finite, in_range, one_of, positive
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 UPDATE_PATHS = ("round", "per_step")
 DISTILL_SOURCES = ("stored", "base")
-TD_BOOTSTRAPS = ("action_critic", "noise_critic")
+TD_BOOTSTRAPS = ("action_critic", "noise_critic", "refreshed")
 
 
 @AlgorithmConfig.register_subclass("dsrl")
@@ -118,7 +118,13 @@ class DSRLConfig(AlgorithmConfig):
     pairs_per_row: int = 4
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
     # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
+    # 'refreshed': min Q^A_targ(s', a') with a' = pi_dp(s', w') kept per replay row, w' drawn by the actor when it
+    # was made, `refresh_rows` rows remade in each collection base call (lerobot_dfx.agents.bootstrap): no base call
+    # in a gradient step; a' lags the actor.
     td_bootstrap: str = "action_critic"
+    # Replay rows whose a' is remade per collection base call under td_bootstrap='refreshed' (rows without one first,
+    # then the oldest).
+    refresh_rows: int = 8
     # The entropy bonus in the TD target (SAC's soft value, the paper's): y = r + gamma [min Q - alpha_ent log pi].
     # False (the default): y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's
     # `backup_entropy`). With a positive entropy every non-terminal decision earns alpha_ent H, so where success
@@ -131,7 +137,7 @@ class DSRLConfig(AlgorithmConfig):
 
     def __post_init__(self):
         positive(self, "lr", "action_magnitude", "init_temperature")
-        for name in ("hidden", "layers", "ensemble_size", "batch_size", "pairs_per_row"):
+        for name in ("hidden", "layers", "ensemble_size", "batch_size", "pairs_per_row", "refresh_rows"):
             at_least(self, name, 1)
         for name in ("gradient_steps", "noise_critic_steps", "target_heads"):
             at_least(self, name, 0)
@@ -254,6 +260,11 @@ class DSRLNAAgent(nn.Module):
         """Distillation pairs the replay rows carry (0: the distillation draws fresh ones through the base)."""
         return self.cfg.pairs_per_row if self.cfg.distill_source == "stored" else 0
 
+    @property
+    def refresh_rows(self) -> int:
+        """Rows whose TD bootstrap chunk the collector remakes per base call (0: the TD target calls the base)."""
+        return self.cfg.refresh_rows if self.cfg.td_bootstrap == "refreshed" else 0
+
     @torch.no_grad()
     def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:
         """M candidate noises per agent [n, M, H, A]: p BC-SR noises N(0, I) then M - p actor samples."""
@@ -283,31 +294,33 @@ class DSRLNAAgent(nn.Module):
         [n, P, H*A], "distill_chunk": pi_dp(s, w) [n, P, n_act*A]} (see lerobot_dfx.agents.distillation)."""
         return distillation_pairs(base, s, self.noise_shape, generator, pairs=max(1, self.pairs_per_row))
 
-    def _min_heads(self, q: Tensor, generator: torch.Generator | None) -> Tensor:
-        """min over the target heads: all K, or target_heads of them drawn at random."""
-        if 0 < self.cfg.target_heads < q.shape[-1]:
-            q = q[:, randperm(q.shape[-1], generator, q.device)[: self.cfg.target_heads]]
-        return q.amin(-1)
+    def _target_heads(self, generator: torch.Generator | None) -> Tensor | None:
+        """The heads of the TD target's min: None (all K), or target_heads of them drawn at random."""
+        k = self.cfg.ensemble_size
+        if 0 < self.cfg.target_heads < k:
+            return randperm(k, generator, self.device)[: self.cfg.target_heads]
+        return None
 
     @torch.no_grad()
     def td_target(self, r: Tensor, s_next: Tensor, a_next: Tensor, logp_next: Tensor, not_terminal: Tensor,
                   generator: torch.Generator | None = None) -> Tensor:
         """y = r + gamma (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')] (the last term only with
         backup_entropy)."""
-        return self._bellman(r, self.q_action_target(torch.cat([s_next, a_next], -1)), logp_next, not_terminal, generator)
+        return self._bellman(r, self.q_action_target, torch.cat([s_next, a_next], -1), logp_next, not_terminal,
+                             generator)
 
     @torch.no_grad()
     def td_target_noise_critic(self, r: Tensor, s_next: Tensor, w_next: Tensor, logp_next: Tensor,
                                not_terminal: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """td_bootstrap='noise_critic' (approximation): y = r + gamma (1 - terminal) [min_k Q^W_k(s', w') - alpha_ent
         log pi(w'|s')], no base call."""
-        return self._bellman(r, self.q_noise(torch.cat([s_next, w_next], -1)), logp_next, not_terminal, generator)
+        return self._bellman(r, self.q_noise, torch.cat([s_next, w_next], -1), logp_next, not_terminal, generator)
 
-    def _bellman(self, r: Tensor, q_next_heads: Tensor, logp_next: Tensor, not_terminal: Tensor,
+    def _bellman(self, r: Tensor, critic: EnsembleMLP, x_next: Tensor, logp_next: Tensor, not_terminal: Tensor,
                  generator: torch.Generator | None) -> Tensor:
-        """r + gamma (1 - terminal) V(s'), V(s') = min over the target heads - alpha_ent log pi(w'|s') (the entropy
-        term only with backup_entropy)."""
-        v_next = self._min_heads(q_next_heads, generator)
+        """r + gamma (1 - terminal) V(s'), V(s') = min over the target heads of critic(x_next) - alpha_ent
+        log pi(w'|s') (the entropy term only with backup_entropy). Only the drawn heads are computed."""
+        v_next = critic(x_next, self._target_heads(generator)).amin(-1)
         if self.cfg.backup_entropy:
             v_next = v_next - self.log_alpha.exp() * logp_next
         return r + self.cfg.gamma * not_terminal * v_next
@@ -330,8 +343,10 @@ class DSRLNAAgent(nn.Module):
             w_next, logp_next = self.actor(s_next, generator=generator)
             if self.cfg.td_bootstrap == "noise_critic":
                 y = self.td_target_noise_critic(r, s_next, w_next, logp_next, not_terminal, generator)
-            else:
-                a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
+            else:  # 'refreshed' takes the rows' kept a' (a batch without them: through the base, exact)
+                a_next = batch.get("next_chunk") if self.cfg.td_bootstrap == "refreshed" else None
+                if a_next is None:
+                    a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
                 y = self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
         q = self.action_values(s, a)
         loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()

@@ -83,10 +83,12 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, heads: Tensor | None = None) -> Tensor:
+        """heads: indices of the heads to compute (x then [len(heads), B, in] or shared), None: all."""
+        weight, bias = (self.weight, self.bias) if heads is None else (self.weight[heads], self.bias[heads])
         if x.ndim == 2:  # a shared input: a broadcast view per head (no copy), one fused bias + bmm kernel
-            x = x.expand(self.weight.shape[0], -1, -1)
-        return torch.baddbmm(self.bias, x, self.weight)
+            x = x.expand(weight.shape[0], -1, -1)
+        return torch.baddbmm(bias, x, weight)
 
 
 class EnsembleLayerNorm(nn.Module):
@@ -98,8 +100,9 @@ class EnsembleLayerNorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(k, 1, dim))
         self.dim = dim
 
-    def forward(self, x: Tensor) -> Tensor:
-        return torch.addcmul(self.bias, torch.nn.functional.layer_norm(x, (self.dim,)), self.weight)  # one pass
+    def forward(self, x: Tensor, heads: Tensor | None = None) -> Tensor:
+        weight, bias = (self.weight, self.bias) if heads is None else (self.weight[heads], self.bias[heads])
+        return torch.addcmul(bias, torch.nn.functional.layer_norm(x, (self.dim,)), weight)  # one pass
 
 
 class EnsembleMLP(nn.Module):
@@ -121,8 +124,15 @@ class EnsembleMLP(nn.Module):
         mods.append(EnsembleLinear(k, d, out_dim))
         self.net = nn.Sequential(*mods)
 
-    def forward(self, x: Tensor) -> Tensor:
-        out = self.net(x)
+    def forward(self, x: Tensor, heads: Tensor | None = None) -> Tensor:
+        """heads: the indices of the heads to compute (e.g. the TD target's random pair), in that order: the output
+        has len(heads) columns (or leading heads); None: all K."""
+        if heads is None:
+            out = self.net(x)
+        else:
+            out = x
+            for m in self.net:
+                out = m(out, heads) if isinstance(m, EnsembleLinear | EnsembleLayerNorm) else m(out)
         return out.squeeze(-1).transpose(0, 1) if self.out_dim == 1 else out  # [K, B, 1] -> [B, K]
 
     def head(self, index: int) -> nn.Module:

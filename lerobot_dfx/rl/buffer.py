@@ -9,6 +9,12 @@ spans (1, or up to n for n-step rows; the TD target discounts its bootstrap by g
 With `distill_pairs=P > 0` a row also holds P DSRL-NA distillation pairs (`distill_noise` w ~ N(0, I) [P, H*A],
 `distill_chunk` = pi_dp(s, w) [P, n_act*A]; `lerobot_dfx.agents.distillation`), made once when the row's decision
 was taken, so the noise critic's distillation needs no base call. `fields` lists every field of this buffer (FIELDS plus the pairs).
+
+With `next_chunks=True` a row also keeps a TD bootstrap chunk a' = pi_dp(s', w') (`next_chunk`, DSRL-NA's
+td_bootstrap='refreshed', `lerobot_dfx.agents.bootstrap`) and when it was made (`next_chunk_made`: a refresh
+counter; MISSING until made, NOT_NEEDED for terminal rows, which never bootstrap). `add` does not take them: a new
+row has none, and `sample` draws only rows whose a' exists (a new row waits for the next collection's base call).
+`stored_fields` is what a checkpoint holds (`fields` plus these).
 """
 
 from __future__ import annotations
@@ -20,11 +26,13 @@ from lerobot_dfx.devices import CPU, randint
 
 FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed", "nsteps")
 DISTILL_FIELDS = ("distill_noise", "distill_chunk")
+NEXT_CHUNK_FIELDS = ("next_chunk", "next_chunk_made")
+MISSING, NOT_NEEDED = -1, 2**62  # next_chunk_made of a row without a' and of a terminal row
 
 
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: int = 0,
-                 device: torch.device | str = CPU):
+                 device: torch.device | str = CPU, next_chunks: bool = False):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
         self.capacity = capacity
@@ -48,6 +56,11 @@ class ReplayBuffer:
             self.data["distill_noise"] = torch.zeros(capacity, distill_pairs, noise_dim, device=device)
             self.data["distill_chunk"] = torch.zeros(capacity, distill_pairs, chunk_dim, device=device)
         self.fields = FIELDS + (DISTILL_FIELDS if distill_pairs else ())
+        self.next_chunks = next_chunks
+        if next_chunks:
+            self.data["next_chunk"] = torch.zeros(capacity, chunk_dim, device=device)
+            self.data["next_chunk_made"] = torch.full((capacity,), MISSING, dtype=torch.long, device=device)
+        self.stored_fields = self.fields + (NEXT_CHUNK_FIELDS if next_chunks else ())
         self.size = 0
         self.ptr = 0
 
@@ -63,14 +76,33 @@ class ReplayBuffer:
         idx = (self.ptr + torch.arange(n, device=self.device)) % self.capacity
         for key in self.fields:
             self.data[key][idx] = rows[key].reshape(n, *self.data[key].shape[1:]).to(self.device, self.data[key].dtype)
+        if self.next_chunks:  # a new row has no a' yet; a terminal one needs none
+            self.data["next_chunk_made"][idx] = torch.where(self.data["terminal"][idx], NOT_NEEDED, MISSING)
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.capacity, self.size + n)
 
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
-        idx = randint(self.size, (batch_size,), generator, self.device)
+        if not self.next_chunks:
+            idx = randint(self.size, (batch_size,), generator, self.device)
+        else:  # rows whose a' exists (or is not needed)
+            ready = (self.data["next_chunk_made"][: self.size] != MISSING).nonzero().squeeze(-1)
+            if len(ready) == 0:
+                raise RuntimeError("no replay row has its TD bootstrap chunk yet (made in the collection's base call)")
+            idx = ready[randint(len(ready), (batch_size,), generator, self.device)]
         return {k: v[idx] for k, v in self.data.items()}
+
+    def stale_rows(self, count: int) -> Tensor:
+        """Up to `count` rows whose a' should be made next: those without one first, then the oldest (next_chunks)."""
+        made = self.data["next_chunk_made"][: self.size]
+        count = min(count, int((made != NOT_NEEDED).sum()))
+        return torch.topk(made, count, largest=False).indices if count else made.new_zeros(0)
+
+    def set_next_chunks(self, idx: Tensor, chunks: Tensor, made: int) -> None:
+        """a' of rows idx [R] (chunks [R, chunk_dim]), made at refresh count `made`."""
+        self.data["next_chunk"][idx] = chunks.reshape(len(idx), -1).to(self.data["next_chunk"].dtype)
+        self.data["next_chunk_made"][idx] = made
 
     def state_dict(self) -> dict[str, Tensor]:
         """The first `size` rows of every field and the write pointer, as CPU tensors (for the checkpoints)."""

@@ -301,19 +301,19 @@ def _optimizers(agent: nn.Module) -> dict[str, torch.optim.Optimizer]:
 def load_buffer_state(buffer: ReplayBuffer, state: dict[str, Tensor]) -> None:
     """Restore `ReplayBuffer.state_dict()` (the first `size` rows of every field and the write pointer) into a
     buffer of the same capacity and dimensions, so sampling and wrap-around continue where they were."""
-    missing = {*buffer.fields, "ptr"} - set(state)
+    missing = {*buffer.stored_fields, "ptr"} - set(state)
     if missing:
         raise CheckpointError(f"replay buffer state lacks {sorted(missing)}: expected ReplayBuffer.state_dict()")
     size, ptr = state["reward"].shape[0], int(state["ptr"])
     if size > buffer.capacity or not 0 <= ptr < buffer.capacity:
         raise CheckpointError(f"replay buffer state has {size} rows and write pointer {ptr}, the buffer capacity "
                               f"{buffer.capacity}: expected the buffer_capacity of the checkpointed run")
-    for key in buffer.fields:
+    for key in buffer.stored_fields:
         rows, target = state[key], buffer.data[key]
         if rows.shape != (size, *target.shape[1:]) or rows.dtype != target.dtype:
             raise CheckpointError(f"replay buffer field {key!r} is {tuple(rows.shape)} {rows.dtype}, expected "
                                   f"{(size, *target.shape[1:])} {target.dtype}")
-    for key in buffer.fields:
+    for key in buffer.stored_fields:
         buffer.data[key][:size] = state[key]
     buffer.size, buffer.ptr = size, ptr
 

@@ -95,6 +95,7 @@ class FleetCollector:
         self.last_decision: Decision | None = None
         self.on_decision = None  # optional callback(Decision), e.g. for streaming to Rerun
         self.on_step = None  # optional callback(actions, obs, reward, terminated, truncated, info) after each env step
+        self.refresher = None  # DSRL-NA td_bootstrap='refreshed': a NextChunkRefresher riding on the base calls
 
     def reset(self, seed: int | None = None) -> None:
         """Start every agent's episode (a resumed run passes a new seed: its episodes must not replay the first)."""
@@ -143,12 +144,16 @@ class FleetCollector:
     def _propose(self, s: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor] | None]:
         """[n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
         its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk); for an agent
-        whose rows carry distillation pairs, the deciding rows' pairs too, in the same base call."""
-        if not self.pairs_per_row:
+        whose rows carry distillation pairs, the deciding rows' pairs too, and the refresher's rows (TD bootstrap
+        chunks of replay rows, lerobot_dfx.agents.bootstrap), all in the same base call."""
+        refresh = self.refresher.requests() if self.refresher is not None else None
+        if not self.pairs_per_row and refresh is None:
             return (*self.agent.propose_candidates(s, self.spec, self.base, generator=self.generator), None)
         noises = self.agent.candidate_noises(s, self.spec, generator=self.generator)
-        chunks, pairs = sample_with_pairs(self.base, s, noises, pos, self.pairs_per_row, self.generator)
-        return noises, chunks, pairs
+        made = sample_with_pairs(self.base, s, noises, pos, self.pairs_per_row, self.generator, extra=refresh)
+        if refresh is not None:
+            self.refresher.store(made[2])
+        return noises, made[0], made[1]
 
     def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
         """The ensemble's q [n, M, K] of every candidate (one call) and the scorer's terms, over `scored`."""

@@ -115,7 +115,7 @@ class Trainer:
         # DSRL-NA's distill_source='stored': each row carries the distillation pairs made in its decision's base call.
         self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
                                    dims["chunk_dim"], distill_pairs=getattr(self.agent, "pairs_per_row", 0),
-                                   device=self.base.device)
+                                   device=self.base.device, next_chunks=getattr(self.agent, "refresh_rows", 0) > 0)
         # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
         self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
         self.offline = load_demo_replay(cfg, self.base) if cfg.uses_demos() else None
@@ -134,10 +134,14 @@ class Trainer:
             share_learner_(self.agent, self.ctx)
         self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
                                         explorer=self.explorer, ctx=self.ctx)
+        self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
+        if self.buffer.next_chunks:  # td_bootstrap='refreshed': the rows' a' ride on the collection's base calls
+            from lerobot_dfx.agents.bootstrap import NextChunkRefresher
+
+            self.collector.refresher = NextChunkRefresher(self.agent, self.buffer, self.agent.refresh_rows, self.generator)
         # One evaluation policy per mode, each with its own noise stream (the same for every mode).
         self.policies = {mode: FinetunedPolicy(self.base, self.agent, seed=cfg.seed, mode=mode)
                          for mode in cfg.eval_modes}
-        self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
 
     def _restore(self) -> list[dict]:
         from lerobot_dfx.rl.checkpoint import restore_learner
@@ -232,6 +236,8 @@ class Trainer:
         else:
             for _ in range(steps):
                 loop.last = self.agent.update(sample(), self.base, self.generator)
+        if self.collector.refresher is not None:  # how far the TD target's a' lag the actor, in refreshes
+            loop.last["next_chunk_age"] = self.collector.refresher.mean_age()
         for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at the agent's pace
             loop.last.update(self.explorer.update(self.generator))
         loop.updates += steps

@@ -1,0 +1,57 @@
+"""DSRL-NA's TD bootstrap chunks kept per replay row and refreshed in the collection's base call
+(td_bootstrap='refreshed').
+
+The TD target needs a' = pi_dp(s', w'), w' ~ pi_theta(s'), for every row of every batch: one base call over the
+whole batch per gradient step, most of an update on a CPU. Here each replay row keeps one a', drawn with the actor
+of when it was made, and the collector appends `refresh_rows` rows' (s', w') to the base call it makes at each
+decision anyway (a call latency-bound at fleet batch sizes: the extra rows cost their marginal time only). Rows
+without an a' go first (a new row gets its a' at the next decision of the fleet and is sampled from then on), then
+the oldest. With the actor's current w' drawn at every refresh, a row's a' is a sample of the paper's target
+policy as it was up to (rows in the buffer / refresh_rows) decisions ago: an approximation of the exact target
+(the actor of now) that trades staleness for the base call. Terminal rows never bootstrap and are never refreshed.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from lerobot_dfx.rl.buffer import NOT_NEEDED, ReplayBuffer
+
+
+class NextChunkRefresher:
+    """Hands the collector the rows to refresh (`requests`) and writes their a' back (`store`)."""
+
+    def __init__(self, agent, buffer: ReplayBuffer, rows: int, generator: torch.Generator | None = None):
+        self.agent, self.buffer, self.rows, self.generator = agent, buffer, rows, generator
+        self.count: int | None = None  # refreshes so far, read from the buffer at the first (a resumed run continues)
+        self._pending: Tensor | None = None
+
+    def _refreshes_so_far(self) -> int:
+        made = self.buffer.data["next_chunk_made"][: self.buffer.size]
+        made = made[made != NOT_NEEDED]
+        return int(made.max()) + 1 if len(made) else 0
+
+    @torch.no_grad()
+    def requests(self) -> tuple[Tensor, Tensor] | None:
+        """(s' [R, C], w' [R, H, A]) of the rows to refresh, w' ~ pi_theta(s') drawn now; None if none is due."""
+        idx = self.buffer.stale_rows(self.rows)
+        if len(idx) == 0:
+            return None
+        if self.count is None:
+            self.count = self._refreshes_so_far()
+        self._pending = idx
+        s_next = self.buffer.data["next_obs"][idx]
+        return s_next, self.agent.sample_noise(s_next, 1, generator=self.generator)[:, 0]
+
+    def store(self, chunks: Tensor) -> None:
+        """The base's chunks [R, n_act, A] of the last requests, as those rows' a'."""
+        self.buffer.set_next_chunks(self._pending, chunks, self.count)
+        self.count += 1
+        self._pending = None
+
+    def mean_age(self) -> float:
+        """Refreshes since the rows' a' were made, averaged over the rows that bootstrap and have one (a metric)."""
+        made = self.buffer.data["next_chunk_made"][: self.buffer.size]
+        made = made[(made != NOT_NEEDED) & (made >= 0)]
+        return float((self.count or 0) - made.float().mean() - 1) if len(made) else float("nan")
