@@ -335,19 +335,27 @@ class DSRLNAAgent(nn.Module):
             a_next[rows] = base.sample_conditioned(s_next[rows], w_next[rows].reshape(-1, *self.noise_shape)).flatten(1)
         return a_next
 
+    @torch.no_grad()
+    def batch_td_target(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> Tensor:
+        """y of a replay batch by td_bootstrap: a' = pi_dp(s', w') with w' ~ pi_theta(s') through the base (the
+        paper's), Q^W(s', w') ('noise_critic'), or the rows' kept a' ('refreshed'; a batch without them goes
+        through the base, exact). The actor's pass on s' is skipped where nothing needs w' or log pi(w'|s')."""
+        r, s_next = batch["reward"], batch["next_obs"]
+        not_terminal = 1.0 - batch["terminal"].float()  # time-limit truncations bootstrap
+        a_next = batch.get("next_chunk") if self.cfg.td_bootstrap == "refreshed" else None
+        if a_next is not None and not self.cfg.backup_entropy:
+            return self.td_target(r, s_next, a_next, torch.zeros_like(r), not_terminal, generator)
+        w_next, logp_next = self.actor(s_next, generator=generator)
+        if self.cfg.td_bootstrap == "noise_critic":
+            return self.td_target_noise_critic(r, s_next, w_next, logp_next, not_terminal, generator)
+        if a_next is None:
+            a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
+        return self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
+
     def critic_step(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None):
         """One TD step of Q^A on executed chunks (time-limit truncations bootstrap). Returns (q, loss)."""
-        s, a, r, s_next = batch["obs"], batch["chunk"], batch["reward"], batch["next_obs"]
-        not_terminal = 1.0 - batch["terminal"].float()
-        with torch.no_grad():
-            w_next, logp_next = self.actor(s_next, generator=generator)
-            if self.cfg.td_bootstrap == "noise_critic":
-                y = self.td_target_noise_critic(r, s_next, w_next, logp_next, not_terminal, generator)
-            else:  # 'refreshed' takes the rows' kept a' (a batch without them: through the base, exact)
-                a_next = batch.get("next_chunk") if self.cfg.td_bootstrap == "refreshed" else None
-                if a_next is None:
-                    a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
-                y = self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
+        s, a = batch["obs"], batch["chunk"]
+        y = self.batch_td_target(batch, base, generator)
         q = self.action_values(s, a)
         loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
         self.q_action_optim.zero_grad(set_to_none=True)

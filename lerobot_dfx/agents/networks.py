@@ -30,7 +30,7 @@ class _Tanh(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: Tensor) -> Tensor:
-        y = torch.sigmoid(x * 2).mul_(2).sub_(1)
+        y = (x * 2).sigmoid_().mul_(2).sub_(1)  # one new tensor, the rest in place
         ctx.save_for_backward(y)
         return y
 
