@@ -290,3 +290,38 @@ def test_td_target_takes_the_min_over_a_random_pair_of_heads_computing_only_thos
     y = agent.td_target(r, s_next, a_next, torch.zeros(5), not_terminal, torch.Generator().manual_seed(3))
     torch.testing.assert_close(y, expected)
     assert agent.q_action_target(x, heads).shape == (5, 2)
+
+
+class CountingBase:
+    """The tiny base, counting its calls."""
+
+    def __init__(self, base):
+        self.base, self.calls = base, 0
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+    def sample_conditioned(self, s, w):
+        self.calls += 1
+        return self.base.sample_conditioned(s, w)
+
+
+def test_a_round_draws_its_first_a_prime_and_fresh_pairs_in_one_base_call(tiny_base):
+    """train_round's prefetch: one base call for the first step's a' and the distillation's fresh pairs (one per
+    later gradient step), the first step's TD loss the formula with w' drawn first, the caller's batch untouched."""
+    agent = tiny_agent(tiny_base, gamma=0.9, target_heads=0, backup_entropy=True, distill_source="base")
+    batch = synthetic_batch(tiny_base)
+    with torch.no_grad():
+        w_next, logp_next = agent.actor(batch["next_obs"], generator=torch.Generator().manual_seed(4))
+        a_next = tiny_base.sample_conditioned(batch["next_obs"], w_next.reshape(-1, *tiny_base.noise_shape)).flatten(1)
+        q_next = agent.q_action_target(torch.cat([batch["next_obs"], a_next], -1)).amin(-1)
+        y = batch["reward"] + 0.9 * (1 - batch["terminal"].float()) * (q_next - agent.log_alpha.exp() * logp_next)
+        expected = (agent.action_values(batch["obs"], batch["chunk"]) - y[:, None]).pow(2).mean(0).sum()
+    counting = CountingBase(tiny_base)
+    stats = agent.train_round(lambda: batch, counting, torch.Generator().manual_seed(4))
+    assert counting.calls == 1 and "a_next" not in batch
+    assert stats["q_action_loss"] == pytest.approx(expected.item(), rel=1e-5)
+    two_steps = tiny_agent(tiny_base, gradient_steps=2, noise_critic_steps=2)
+    counting.calls = 0
+    two_steps.train_round(lambda: batch, counting, torch.Generator().manual_seed(4))
+    assert counting.calls == 2  # the second step's a' needs the actor after the first

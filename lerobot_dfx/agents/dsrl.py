@@ -342,6 +342,8 @@ class DSRLNAAgent(nn.Module):
         through the base, exact). The actor's pass on s' is skipped where nothing needs w' or log pi(w'|s')."""
         r, s_next = batch["reward"], batch["next_obs"]
         not_terminal = 1.0 - batch["terminal"].float()  # time-limit truncations bootstrap
+        if "a_next" in batch:  # drawn by train_round's prefetch (the actor's w' of now, through the base)
+            return self.td_target(r, s_next, batch["a_next"], batch["logp_next"], not_terminal, generator)
         a_next = batch.get("next_chunk") if self.cfg.td_bootstrap == "refreshed" else None
         if a_next is not None and not self.cfg.backup_entropy:
             return self.td_target(r, s_next, a_next, torch.zeros_like(r), not_terminal, generator)
@@ -387,16 +389,23 @@ class DSRLNAAgent(nn.Module):
             p_targ.lerp_(p, self.cfg.tau)
 
     @torch.no_grad()
-    def _distillation_inputs(self, batches: list[dict[str, Tensor]], base, generator) -> tuple[Tensor, Tensor, Tensor]:
+    def _uses_stored_pairs(self, batch: dict[str, Tensor]) -> bool:
+        return self.cfg.distill_source == "stored" and has_pairs(batch)
+
+    def _distillation_inputs(self, batches: list[dict[str, Tensor]], base, generator,
+                             fresh_pairs: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """(s, w, pi_dp(s, w)) of every batch, concatenated: stored pairs where the rows carry them (and
-        distill_source is 'stored'), else w ~ N(0, I) through the base, all such batches in one base call."""
-        stored = [self.cfg.distill_source == "stored" and has_pairs(b) for b in batches]
+        distill_source is 'stored'), else w ~ N(0, I) through the base, all such batches in one base call (or
+        `fresh_pairs`, (w, pi_dp(s, w)) of those batches' rows drawn by train_round's prefetch)."""
+        stored = [self._uses_stored_pairs(b) for b in batches]
         fresh = [b["obs"] for b, st in zip(batches, stored, strict=True) if not st]
         made = iter(())
         if fresh:
-            made_pairs = distillation_pairs(base, torch.cat(fresh), self.noise_shape, generator)
+            if fresh_pairs is None:
+                made_pairs = distillation_pairs(base, torch.cat(fresh), self.noise_shape, generator)
+                fresh_pairs = made_pairs["distill_noise"][:, 0], made_pairs["distill_chunk"][:, 0]
             sizes = [len(f) for f in fresh]
-            made = iter(zip(made_pairs["distill_noise"].split(sizes), made_pairs["distill_chunk"].split(sizes), strict=True))
+            made = iter(zip(fresh_pairs[0].split(sizes), fresh_pairs[1].split(sizes), strict=True))
         ws, chunks = [], []
         for b, st in zip(batches, stored, strict=True):
             w, a = pick_pairs(b, generator) if st else next(made)
@@ -404,12 +413,13 @@ class DSRLNAAgent(nn.Module):
             chunks.append(a.flatten(1))
         return torch.cat([b["obs"] for b in batches]), torch.cat(ws), torch.cat(chunks)
 
-    def distill(self, batches: list[dict[str, Tensor]], base, generator: torch.Generator | None = None) -> float:
+    def distill(self, batches: list[dict[str, Tensor]], base, generator: torch.Generator | None = None,
+                fresh_pairs: tuple[Tensor, Tensor] | None = None) -> float:
         """One Q^W step per batch: head k regresses on Q^A_k(s, pi_dp(s, w)), w ~ N(0, I). Q^A does not change
         while Q^W learns, so all steps' targets come from one Q^A pass. Returns the last step's loss."""
         if not batches:
             return float("nan")
-        s, w, a = self._distillation_inputs(batches, base, generator)
+        s, w, a = self._distillation_inputs(batches, base, generator, fresh_pairs)
         with torch.no_grad():
             targets = self.action_values(s, a)
         loss = torch.tensor(float("nan"), device=s.device)
@@ -440,11 +450,49 @@ class DSRLNAAgent(nn.Module):
             for _ in range(steps):
                 stats = self._update_per_step(sample_fn(), base, generator)
             return stats
+        batches = [sample_fn() for _ in range(steps)]
+        distill_batches = [sample_fn() for _ in range(self.cfg.noise_critic_steps)]
+        first, fresh_pairs = self._prefetch(batches[0] if batches else None, distill_batches, base, generator)
         stats = {}
-        for _ in range(steps):
-            stats = self.gradient_step(sample_fn(), base, generator)
-        batches = [sample_fn() for _ in range(self.cfg.noise_critic_steps)]
-        return {**stats, "q_noise_loss": self.distill(batches, base, generator)}
+        for batch in [first, *batches[1:]] if batches else []:
+            stats = self.gradient_step(batch, base, generator)
+        return {**stats, "q_noise_loss": self.distill(distill_batches, base, generator, fresh_pairs)}
+
+    def _bootstraps_through_base(self, batch: dict[str, Tensor]) -> bool:
+        """Whether this batch's TD target needs a' = pi_dp(s', w') from the base now."""
+        if self.cfg.td_bootstrap == "noise_critic":
+            return False
+        return not (self.cfg.td_bootstrap == "refreshed" and "next_chunk" in batch)
+
+    @torch.no_grad()
+    def _prefetch(self, batch: dict[str, Tensor] | None, distill_batches: list[dict[str, Tensor]], base,
+                  generator: torch.Generator | None):
+        """The round's base samples that can be drawn up front, in one base call: the first gradient step's a'
+        (w' ~ pi_theta(s') of the actor as it is now, the step's own) and the distillation's fresh pairs
+        (w ~ N(0, I), pi_dp(s, w): the base is frozen, so when they are drawn does not matter). The same samples as
+        drawing each where it is used, one call instead of two (the base's per-call overhead); later gradient
+        steps need the actor after the step before. Returns (the first batch, with a_next and logp_next when
+        drawn here, a copy; the fresh pairs (w [n, H*A], chunks [n, n_act*A]) or None)."""
+        wants_a = batch is not None and self._bootstraps_through_base(batch)
+        fresh = [b["obs"] for b in distill_batches if not self._uses_stored_pairs(b)]
+        if not wants_a and not fresh:
+            return batch, None
+        conds, noises = [], []
+        if wants_a:
+            w_next, logp_next = self.actor(batch["next_obs"], generator=generator)
+            rows = (~batch["terminal"].bool()).nonzero().squeeze(-1)  # terminal rows do not bootstrap
+            conds.append(batch["next_obs"][rows])
+            noises.append(w_next[rows].reshape(-1, *self.noise_shape))
+        if fresh:
+            conds.append(torch.cat(fresh))
+            noises.append(randn((len(conds[-1]), *self.noise_shape), generator, self.device))
+        chunks = base.sample_conditioned(torch.cat(conds), torch.cat(noises)).flatten(1)
+        if wants_a:
+            a_next = torch.zeros(len(batch["next_obs"]), self.chunk_dim, device=chunks.device)
+            a_next[rows] = chunks[: len(rows)]
+            batch = {**batch, "a_next": a_next, "logp_next": logp_next}
+            chunks = chunks[len(rows):]
+        return batch, (noises[-1].flatten(1), chunks) if fresh else None
 
     def update(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict[str, float]:
         """One gradient step on `batch`, then (update_path='round') the distillation steps on that same batch: a
