@@ -19,7 +19,9 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
 - noise_critic (approximation): stored pairs plus td_bootstrap='noise_critic' (no base call in a gradient step).
 - refreshed (approximation): stored pairs plus td_bootstrap='refreshed': a' kept per replay row, refresh_rows of them
   remade in the collection's base call (agents/bootstrap.py); the round pays that call's marginal cost for the pairs
-  and the refreshed rows together, the refresher's own work (picking the rows, the actor's w') included.
+  and the refreshed rows together, the refresher's own work (picking the rows, the actor's w') included; charged
+  as one collection call per round (a fleet whose agents decide at different env steps makes more).
+- refreshed_fresh: td_bootstrap='refreshed' with the distillation's fresh pairs through the base.
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
         [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
@@ -60,6 +62,7 @@ PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling and the agent
     "exact": (dict(distill_source="base"), True),
     "noise_critic": (dict(distill_source="stored", td_bootstrap="noise_critic"), True),
     "refreshed": (dict(distill_source="stored", td_bootstrap="refreshed"), True),
+    "refreshed_fresh": (dict(distill_source="base", td_bootstrap="refreshed"), True),
 }
 
 
@@ -190,13 +193,15 @@ def main():
              "default": f"the default: reference schedule, distill_source {default.distill_source!r}, fast sampling",
              "exact": "paper-exact sampling: reference schedule, fresh pairs through the base, fast sampling",
              "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step",
-             "refreshed": f"approximation: stored pairs, a' kept per row, {cfg.refresh_rows} remade per collection call"}
+             "refreshed": f"approximation: stored pairs, a' kept per row, {cfg.refresh_rows} remade per collection call",
+             "refreshed_fresh": "the same a' kept per row, fresh pairs through the base"}
     for name in rounds:
         print(f"{name:>12}: {rate[name]:7.2f} updates/s  ({spent[name] / args.rounds * 1e3:6.1f} ms/round; "
               f"{notes[name]})")
     print(f"fresh-pairs (paper-exact sampling) speedup: {rate['exact'] / rate['per_step']:.2f}x; "
           f"noise_critic (approximation) speedup: {rate['noise_critic'] / rate['per_step']:.2f}x; "
-          f"refreshed (approximation) speedup: {rate['refreshed'] / rate['per_step']:.2f}x")
+          f"refreshed (approximation) speedup: {rate['refreshed'] / rate['per_step']:.2f}x; "
+          f"refreshed with fresh pairs: {rate['refreshed_fresh'] / rate['per_step']:.2f}x")
     print(f"learner speedup: {rate['default'] / rate['per_step']:.2f}x")
 
 if __name__ == "__main__":

@@ -25,7 +25,10 @@ every gradient step, all on that step's batch, pairs through the base), kept as 
 every distillation step (`distill_source="base"`, the paper's sampling, default), or come from the replay rows that
 were stored with one (`"stored"`, `lerobot_dfx.agents.distillation`; rows without fall back to fresh draws): no
 base call in the distillation, but one fixed w per row (see the field's comment for why it is not the default). The TD target calls
-the base only on rows that bootstrap (not terminal). `td_bootstrap="noise_critic"` replaces
+the base only on rows that bootstrap (not terminal); a round's first a' and its fresh pairs share one base call
+(`_prefetch`: the same samples). `td_bootstrap="refreshed"` keeps one a' per replay row, remade for a few rows in
+each collection base call (`lerobot_dfx.agents.bootstrap`; an approximation: a' lags the actor, and on the main job
+it learned slower than the exact target, docs/results/builtin_refreshed/). `td_bootstrap="noise_critic"` replaces
 min_k Q^A_targ(s', pi_dp(s', w')) by min_k Q^W_k(s', w') (no base call in a gradient step): an approximation
 beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target), off by default: on the
 same seed it collapsed where the exact target learned (built-in task: 0.52 vs 0.96 at 12k env steps; Lift: 0.30 ->
