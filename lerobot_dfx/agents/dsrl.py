@@ -123,7 +123,8 @@ class DSRLConfig(AlgorithmConfig):
     # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
     # 'refreshed': min Q^A_targ(s', a') with a' = pi_dp(s', w') kept per replay row, w' drawn by the actor when it
     # was made, `refresh_rows` rows remade in each collection base call (lerobot_dfx.agents.bootstrap): no base call
-    # in a gradient step; a' lags the actor.
+    # in a gradient step; a' lags the actor. Main job, same seeds (docs/results/builtin_refreshed/): with fresh
+    # distillation pairs it learned like the exact target (2 seeds); with stored pairs (4.85x learner) slower.
     td_bootstrap: str = "action_critic"
     # Replay rows whose a' is remade per collection base call under td_bootstrap='refreshed' (rows without one first,
     # then the oldest).
