@@ -392,10 +392,10 @@ class DSRLNAAgent(nn.Module):
         for p, p_targ in zip(self.q_action.parameters(), self.q_action_target.parameters(), strict=True):
             p_targ.lerp_(p, self.cfg.tau)
 
-    @torch.no_grad()
     def _uses_stored_pairs(self, batch: dict[str, Tensor]) -> bool:
         return self.cfg.distill_source == "stored" and has_pairs(batch)
 
+    @torch.no_grad()
     def _distillation_inputs(self, batches: list[dict[str, Tensor]], base, generator,
                              fresh_pairs: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """(s, w, pi_dp(s, w)) of every batch, concatenated: stored pairs where the rows carry them (and
