@@ -80,3 +80,19 @@ def test_fast_tanh_saturates_like_tanh_and_small_inputs_take_pytorchs_kernel():
     small = torch.linspace(-3, 3, 11)
     assert torch.equal(FastTanh()(small), torch.tanh(small))  # below the threshold: the very same kernel
     assert isinstance(FastTanh(), torch.nn.Tanh)
+
+
+def test_a_subset_of_heads_computes_those_heads_only():
+    """EnsembleMLP(x, heads): the columns `heads` of the full output, in the given order, for a shared input and for
+    per-head inputs (vector heads too), with gradients only on the chosen heads' parameters."""
+    torch.manual_seed(0)
+    net = EnsembleMLP(5, 6, 16, 2)
+    x, heads = torch.randn(7, 6), torch.tensor([3, 1])
+    torch.testing.assert_close(net(x, heads), net(x)[:, heads])
+    vec, chosen = EnsembleMLP(4, 6, 16, 2, out_dim=3), torch.tensor([2, 0])
+    xs = torch.randn(2, 7, 6)  # one input per chosen head
+    full = torch.zeros(4, 7, 6).index_copy(0, chosen, xs)  # the same inputs at those heads of a full pass
+    torch.testing.assert_close(vec(xs, chosen), vec(full)[chosen])
+    net(x, heads).sum().backward()
+    grad = net.net[0].weight.grad
+    assert grad[heads].abs().sum() > 0 and grad[[0, 2, 4]].abs().sum() == 0
