@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import SHORT_EPISODES
-from test_dsrl import NoBase, synthetic_batch, tiny_agent
+from test_dsrl import CountingBase, NoBase, synthetic_batch, tiny_agent
 
 from lerobot_dfx.agents.bootstrap import NextChunkRefresher
 from lerobot_dfx.policies.finetuned import agent_dims
@@ -90,21 +90,6 @@ def test_critic_step_bootstraps_through_the_kept_a_prime_without_the_base(tiny_b
     _, loss = agent.critic_step(batch, NoBase(tiny_base), torch.Generator().manual_seed(2))
     torch.testing.assert_close(loss, expected)
     agent.train_round(lambda: batch, NoBase(tiny_base), torch.Generator().manual_seed(2))  # no base anywhere
-
-
-class CountingBase:
-    """The tiny base, counting its calls and rows."""
-
-    def __init__(self, base):
-        self.base, self.calls, self.rows = base, 0, []
-
-    def __getattr__(self, name):
-        return getattr(self.base, name)
-
-    def sample_conditioned(self, s, w):
-        self.calls += 1
-        self.rows.append(len(s))
-        return self.base.sample_conditioned(s, w)
 
 
 def test_the_collector_remakes_a_prime_in_its_own_base_call(tiny_base):

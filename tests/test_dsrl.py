@@ -293,16 +293,17 @@ def test_td_target_takes_the_min_over_a_random_pair_of_heads_computing_only_thos
 
 
 class CountingBase:
-    """The tiny base, counting its calls."""
+    """The tiny base, counting its calls and the rows of each."""
 
     def __init__(self, base):
-        self.base, self.calls = base, 0
+        self.base, self.calls, self.rows = base, 0, []
 
     def __getattr__(self, name):
         return getattr(self.base, name)
 
     def sample_conditioned(self, s, w):
         self.calls += 1
+        self.rows.append(len(s))
         return self.base.sample_conditioned(s, w)
 
 
