@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_foundation import base_arguments, make_base  # noqa: E402
 
 from lerobot_dfx.agents.bootstrap import NextChunkRefresher  # noqa: E402
-from lerobot_dfx.agents.distillation import distillation_pairs, sample_with_pairs  # noqa: E402
+from lerobot_dfx.agents.distillation import collection_call, distillation_pairs  # noqa: E402
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent  # noqa: E402
 from lerobot_dfx.agents.networks import set_fast_layers  # noqa: E402
 from lerobot_dfx.allocator import keep_freed_memory  # noqa: E402
@@ -117,10 +117,7 @@ def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator, s
         sync()
         without = time.perf_counter() - t
         t = time.perf_counter()
-        refresh = refresher.requests() if refresher is not None else None
-        made = sample_with_pairs(base, s, noises, rows, agent.pairs_per_row, generator, extra=refresh)  # ... with
-        if refresh is not None:
-            refresher.store(made[2])
+        collection_call(base, s, noises, rows, agent.pairs_per_row, generator, refresher)  # ... and with them
         sync()
         return time.perf_counter() - t - without
 

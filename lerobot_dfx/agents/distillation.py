@@ -20,7 +20,7 @@ from torch import Tensor
 from lerobot_dfx.devices import randint, randn
 from lerobot_dfx.rl.buffer import DISTILL_FIELDS
 
-__all__ = ["DISTILL_FIELDS", "distillation_pairs", "has_pairs", "pick_pairs", "sample_with_pairs"]
+__all__ = ["DISTILL_FIELDS", "collection_call", "distillation_pairs", "has_pairs", "pick_pairs", "sample_with_pairs"]
 
 
 def _pair_noise(n: int, pairs: int, noise_shape: tuple[int, int], device, generator) -> Tensor:
@@ -62,6 +62,18 @@ def sample_with_pairs(base, s: Tensor, noises: Tensor, pair_rows: Tensor, pairs:
         "distill_noise": w.flatten(2), "distill_chunk": pair_chunks.reshape(len(pair_rows), pairs, -1)}
     out = chunks.reshape(n, m, *flat.shape[1:]), made
     return out if extra is None else (*out, extra_chunks)
+
+
+def collection_call(base, s: Tensor, noises: Tensor, pair_rows: Tensor, pairs: int,
+                    generator: torch.Generator | None = None, refresher=None) -> tuple[Tensor, dict[str, Tensor] | None]:
+    """The collector's one base call of a decision: the candidates' chunks, the deciding rows' distillation pairs
+    (`sample_with_pairs`) and the rows a `NextChunkRefresher` asks for (their a' written back to its buffer).
+    Returns (chunks [n, M, n_act, A], pairs or None)."""
+    refresh = refresher.requests() if refresher is not None else None
+    made = sample_with_pairs(base, s, noises, pair_rows, pairs, generator, extra=refresh)
+    if refresh is not None:
+        refresher.store(made[2])
+    return made[0], made[1]
 
 
 def pick_pairs(batch: dict[str, Tensor], generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:

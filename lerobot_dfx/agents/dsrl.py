@@ -348,7 +348,7 @@ class DSRLNAAgent(nn.Module):
         not_terminal = 1.0 - batch["terminal"].float()  # time-limit truncations bootstrap
         if "a_next" in batch:  # drawn by train_round's prefetch (the actor's w' of now, through the base)
             return self.td_target(r, s_next, batch["a_next"], batch["logp_next"], not_terminal, generator)
-        a_next = batch.get("next_chunk") if self.cfg.td_bootstrap == "refreshed" else None
+        a_next = self._kept_chunk(batch)
         if a_next is not None and not self.cfg.backup_entropy:
             return self.td_target(r, s_next, a_next, torch.zeros_like(r), not_terminal, generator)
         w_next, logp_next = self.actor(s_next, generator=generator)
@@ -462,11 +462,13 @@ class DSRLNAAgent(nn.Module):
             stats = self.gradient_step(batch, base, generator)
         return {**stats, "q_noise_loss": self.distill(distill_batches, base, generator, fresh_pairs)}
 
+    def _kept_chunk(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """The rows' kept a' under td_bootstrap='refreshed' (None: the TD target draws a' through the base)."""
+        return batch.get("next_chunk") if self.cfg.td_bootstrap == "refreshed" else None
+
     def _bootstraps_through_base(self, batch: dict[str, Tensor]) -> bool:
         """Whether this batch's TD target needs a' = pi_dp(s', w') from the base now."""
-        if self.cfg.td_bootstrap == "noise_critic":
-            return False
-        return not (self.cfg.td_bootstrap == "refreshed" and "next_chunk" in batch)
+        return self.cfg.td_bootstrap != "noise_critic" and self._kept_chunk(batch) is None
 
     @torch.no_grad()
     def _prefetch(self, batch: dict[str, Tensor] | None, distill_batches: list[dict[str, Tensor]], base,

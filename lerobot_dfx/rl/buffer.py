@@ -96,8 +96,8 @@ class ReplayBuffer:
     def stale_rows(self, count: int) -> Tensor:
         """Up to `count` rows whose a' should be made next: those without one first, then the oldest (next_chunks)."""
         made = self.data["next_chunk_made"][: self.size]
-        count = min(count, int((made != NOT_NEEDED).sum()))
-        return torch.topk(made, count, largest=False).indices if count else made.new_zeros(0)
+        idx = torch.topk(made, min(count, self.size), largest=False).indices  # NOT_NEEDED sorts last
+        return idx[made[idx] != NOT_NEEDED]
 
     def set_next_chunks(self, idx: Tensor, chunks: Tensor, made: int) -> None:
         """a' of rows idx [R] (chunks [R, chunk_dim]), made at refresh count `made`."""

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_dfx.agents.distillation import sample_with_pairs
+from lerobot_dfx.agents.distillation import collection_call
 from lerobot_dfx.exploration.config import ExplorationConfig
 from lerobot_dfx.exploration.scorers import make_scorer
 from lerobot_dfx.exploration.scoring import select_candidates
@@ -146,14 +146,10 @@ class FleetCollector:
         its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk); for an agent
         whose rows carry distillation pairs, the deciding rows' pairs too, and the refresher's rows (TD bootstrap
         chunks of replay rows, lerobot_dfx.agents.bootstrap), all in the same base call."""
-        refresh = self.refresher.requests() if self.refresher is not None else None
-        if not self.pairs_per_row and refresh is None:
+        if not self.pairs_per_row and self.refresher is None:
             return (*self.agent.propose_candidates(s, self.spec, self.base, generator=self.generator), None)
         noises = self.agent.candidate_noises(s, self.spec, generator=self.generator)
-        made = sample_with_pairs(self.base, s, noises, pos, self.pairs_per_row, self.generator, extra=refresh)
-        if refresh is not None:
-            self.refresher.store(made[2])
-        return noises, made[0], made[1]
+        return noises, *collection_call(self.base, s, noises, pos, self.pairs_per_row, self.generator, self.refresher)
 
     def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
         """The ensemble's q [n, M, K] of every candidate (one call) and the scorer's terms, over `scored`."""

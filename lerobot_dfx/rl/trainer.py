@@ -236,8 +236,6 @@ class Trainer:
         else:
             for _ in range(steps):
                 loop.last = self.agent.update(sample(), self.base, self.generator)
-        if self.collector.refresher is not None:  # how far the TD target's a' lag the actor, in refreshes
-            loop.last["next_chunk_age"] = self.collector.refresher.mean_age()
         for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at the agent's pace
             loop.last.update(self.explorer.update(self.generator))
         loop.updates += steps
@@ -284,6 +282,8 @@ class Trainer:
                     for k in ("success_rate", "success_lo", "success_hi", "return", "env_faults")}
         row = {"env_steps": steps, "wall_s": round(time.time() - self.t0, 1), **headline, **per_mode,
                **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates}
+        if self.collector.refresher is not None:  # how far the TD target's a' lag the actor, in refreshes
+            row["next_chunk_age"] = self.collector.refresher.mean_age()
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
         self.metrics.write(row)
         self.stream.log_scalars(row)
