@@ -56,7 +56,7 @@ from lerobot_dfx.validation import at_least, finite, in_range, one_of, positive
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 UPDATE_PATHS = ("round", "per_step")
-DISTILL_SOURCES = ("stored", "base")
+DISTILL_SOURCES = ("stored", "base", "collected")
 TD_BOOTSTRAPS = ("action_critic", "noise_critic", "refreshed")
 
 
@@ -115,9 +115,11 @@ class DSRLConfig(AlgorithmConfig):
     # sampling) or 'stored' (pairs_per_row pairs made in the collection's base call of each row's decision; rows
     # without fall back to fresh ones): 1.85x learner updates/s; on the built-in task, two seeds, final eval 0.49 /
     # 0.98 vs 0.96 / 0.85 with fresh pairs (docs/results/learner_builtin/): not distinguishable, not the default.
+    # 'collected': the pairs the collection's base call computes anyway, the decision's M candidates (w,
+    # pi_dp(s, w)) (BC-SR's w ~ N(0, I), the others the actor's w), plus pairs_per_row N(0, I) pairs (may be 0).
     distill_source: str = "base"
-    # Pairs stored per replay row under distill_source='stored' (made in the collector's base call of the decision;
-    # each distillation step uses one of a row's pairs, drawn at random).
+    # Pairs w ~ N(0, I) stored per replay row under distill_source='stored' or 'collected' (made in the collector's
+    # base call of the decision; each distillation step uses one of a row's pairs, drawn at random).
     pairs_per_row: int = 4
     # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
     # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
@@ -141,7 +143,7 @@ class DSRLConfig(AlgorithmConfig):
 
     def __post_init__(self):
         positive(self, "lr", "action_magnitude", "init_temperature")
-        for name in ("hidden", "layers", "ensemble_size", "batch_size", "pairs_per_row", "refresh_rows"):
+        for name in ("hidden", "layers", "ensemble_size", "batch_size", "refresh_rows"):
             at_least(self, name, 1)
         for name in ("gradient_steps", "noise_critic_steps", "target_heads"):
             at_least(self, name, 0)
@@ -152,6 +154,7 @@ class DSRLConfig(AlgorithmConfig):
         one_of(self, "update_path", UPDATE_PATHS)
         one_of(self, "distill_source", DISTILL_SOURCES)
         one_of(self, "td_bootstrap", TD_BOOTSTRAPS)
+        at_least(self, "pairs_per_row", 0 if self.distill_source == "collected" else 1)  # 'collected' has candidates
         one_of(self, "actor_init", ("prior", "default"))
         one_of(self, "backup_entropy", (True, False))
 
@@ -261,8 +264,18 @@ class DSRLNAAgent(nn.Module):
 
     @property
     def pairs_per_row(self) -> int:
-        """Distillation pairs the replay rows carry (0: the distillation draws fresh ones through the base)."""
-        return self.cfg.pairs_per_row if self.cfg.distill_source == "stored" else 0
+        """Pairs w ~ N(0, I) the collection's base call makes per deciding row (0: none)."""
+        return self.cfg.pairs_per_row if self.cfg.distill_source in ("stored", "collected") else 0
+
+    @property
+    def keeps_candidate_pairs(self) -> bool:
+        """Whether a row's distillation pairs include its decision's candidates (distill_source='collected')."""
+        return self.cfg.distill_source == "collected"
+
+    def row_pairs(self, candidates: int) -> int:
+        """Distillation pairs a replay row carries with `candidates` per decision (0: the distillation draws fresh
+        ones through the base)."""
+        return self.pairs_per_row + (candidates if self.keeps_candidate_pairs else 0)
 
     @property
     def refresh_rows(self) -> int:
@@ -393,7 +406,7 @@ class DSRLNAAgent(nn.Module):
             p_targ.lerp_(p, self.cfg.tau)
 
     def _uses_stored_pairs(self, batch: dict[str, Tensor]) -> bool:
-        return self.cfg.distill_source == "stored" and has_pairs(batch)
+        return self.cfg.distill_source != "base" and has_pairs(batch)
 
     @torch.no_grad()
     def _distillation_inputs(self, batches: list[dict[str, Tensor]], base, generator,

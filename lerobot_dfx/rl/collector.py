@@ -86,7 +86,10 @@ class FleetCollector:
         # Every agent scores its candidates whenever any agent decides (see the module docstring).
         self.fleet_wide = self.scorer is not None and exploration.normalization == "fleet"
         self.spec = exploration.spec()
-        self.pairs_per_row = getattr(agent, "pairs_per_row", 0)  # distillation pairs per replay row (DSRL-NA)
+        self.pairs_per_row = getattr(agent, "pairs_per_row", 0)  # N(0, I) pairs the base call makes per row (DSRL-NA)
+        # DSRL-NA distill_source='collected': a row's pairs are its decision's candidates, then those N(0, I) pairs.
+        self.keeps_candidates = getattr(agent, "keeps_candidate_pairs", False)
+        self.row_pairs = self.pairs_per_row + (self.spec.m if self.keeps_candidates else 0)
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
         self.seed = seed
@@ -109,7 +112,7 @@ class FleetCollector:
         self.env_chunk = np.zeros((n, chunk, self.base.action_dim), dtype=np.float32)
         self.step_in_chunk = np.full(n, chunk)  # every agent needs a decision
         # The distillation pairs of each agent's current decision, stored with its row (DSRL-NA, stored pairs).
-        p, noise_dim = self.pairs_per_row, self.noise.shape[1] * self.noise.shape[2]
+        p, noise_dim = self.row_pairs, self.noise.shape[1] * self.noise.shape[2]
         dev = self.base.device
         self.pairs = {"distill_noise": torch.zeros(n, p, noise_dim, device=dev),
                       "distill_chunk": torch.zeros(n, p, chunk * self.base.action_dim, device=dev)} if p else {}
@@ -132,7 +135,7 @@ class FleetCollector:
         if self.scorer is not None:
             terms, q = self._score(scored, s, chunks)
         s, noises, chunks = s[pos], noises[pos], chunks[pos]
-        for key, value in (pairs or {}).items():  # kept until the decision's replay row is stored
+        for key, value in self._row_pairs(noises, chunks, pairs).items():  # kept until the decision's row is stored
             self.pairs[key][torch.as_tensor(agents, device=value.device)] = value
         if terms is not None:
             terms, q = terms.rows(pos), q[pos]
@@ -150,6 +153,14 @@ class FleetCollector:
             return (*self.agent.propose_candidates(s, self.spec, self.base, generator=self.generator), None)
         noises = self.agent.candidate_noises(s, self.spec, generator=self.generator)
         return noises, *collection_call(self.base, s, noises, pos, self.pairs_per_row, self.generator, self.refresher)
+
+    def _row_pairs(self, noises: Tensor, chunks: Tensor, made: dict[str, Tensor] | None) -> dict[str, Tensor]:
+        """The deciding rows' distillation pairs: their candidates (w, pi_dp(s, w)) when the agent keeps them
+        (distill_source='collected': pairs the base call computed anyway), then the N(0, I) pairs it made."""
+        if not self.keeps_candidates:
+            return made or {}
+        kept = {"distill_noise": noises.flatten(2), "distill_chunk": chunks.flatten(2)}
+        return kept if made is None else {k: torch.cat([kept[k], made[k]], 1) for k in kept}
 
     def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
         """The ensemble's q [n, M, K] of every candidate (one call) and the scorer's terms, over `scored`."""

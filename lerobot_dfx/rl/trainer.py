@@ -112,9 +112,11 @@ class Trainer:
         self.base.check_compatible(*env_feature_shapes(self.venv))
         self.dims = dims = agent_dims(self.base)
         self.agent = make_agent(cfg.algorithm, dims, device=self.base.device)  # the learner lives on --device
-        # DSRL-NA's distill_source='stored': each row carries the distillation pairs made in its decision's base call.
+        # DSRL-NA's distill_source 'stored' / 'collected': each row carries the distillation pairs of its decision's
+        # base call (made for it, or its candidates too).
+        pairs = self.agent.row_pairs(cfg.exploration.spec().m) if hasattr(self.agent, "row_pairs") else 0
         self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
-                                   dims["chunk_dim"], distill_pairs=getattr(self.agent, "pairs_per_row", 0),
+                                   dims["chunk_dim"], distill_pairs=pairs,
                                    device=self.base.device, next_chunks=getattr(self.agent, "refresh_rows", 0) > 0)
         # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
         self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
