@@ -11,17 +11,18 @@ paths below all take the same widths, ensemble, batch, gradient_steps and noise_
   Q^A TD, the distillation steps with fresh pairs through the base, actor, temperature (3 x 128 chunks through
   the base per gradient step).
 - default: DSRLConfig's defaults with the fast tanh, on the fast-sampling base (policies/fast_sampling.py): the
-  reference's schedule (gradient steps, then the distillation once per round on fresh batches) with the default
-  distill_source. With 'stored' the pairs come from the replay rows (P per row, made in the collection's own base
-  call of the decision: N x M candidates plus N x P pair rows); the round pays that call's marginal cost, measured
-  in the round: time(base over N x (M + P) rows) - time(base over N x M rows).
-- exact: the same with distill_source='base' (fresh pairs through the base at every distillation step).
-- noise_critic (approximation): stored pairs plus td_bootstrap='noise_critic' (no base call in a gradient step).
-- refreshed (approximation): stored pairs plus td_bootstrap='refreshed': a' kept per replay row, refresh_rows of them
-  remade in the collection's base call (agents/bootstrap.py); the round pays that call's marginal cost for the pairs
-  and the refreshed rows together, the refresher's own work (picking the rows, the actor's w') included; charged
-  as one collection call per round (a fleet whose agents decide at different env steps makes more).
-- refreshed_fresh: td_bootstrap='refreshed' with the distillation's fresh pairs through the base.
+  reference's schedule (gradient steps, then the distillation once per round on fresh batches), no base call in an
+  update: td_bootstrap='refreshed' (a' kept per replay row, refresh_rows of them remade in the collection's base
+  call, agents/bootstrap.py) and distill_source='collected' (the distillation on each row's decision's M candidates
+  (w, pi_dp(s, w)), which that call computes anyway). The round pays that call's marginal cost, measured in the
+  round: time(the call with the refreshed rows (and any pairs made), the refresher's own work included) -
+  time(base over the N x M candidates alone), charged as one collection call per round (a fleet whose agents
+  decide at different env steps makes more).
+- exact: the paper's sampling, distill_source='base' (fresh pairs through the base at every distillation step) and
+  td_bootstrap='action_critic' (a' through the base in every gradient step).
+- noise_critic (approximation): 4 stored pairs per row plus td_bootstrap='noise_critic' (no base call in a step).
+- refreshed (approximation): 4 stored N(0, I) pairs per row (made in the collection's call) plus the kept a'.
+- refreshed_fresh: the kept a' with the distillation's fresh pairs through the base.
 
     .venv/bin/python scripts/bench_learner.py [--base outputs/bases/two_route] [--rounds 40] [--threads 1]
         [--device cuda] [--config configs/dsrl/lift.yaml]   # the paper-sized Lift learner on a GPU
@@ -57,11 +58,11 @@ from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 
 EARLIER_NOISE_CRITIC_STEPS = 2  # the CPU default of the update path that per_step keeps (before issue 13)
 PATHS = {  # name: (DSRLConfig overrides, the base's fast sampling and the agent's fast tanh)
-    "per_step": (dict(update_path="per_step"), False),
+    "per_step": (dict(update_path="per_step", distill_source="base", td_bootstrap="action_critic"), False),
     "default": (dict(), True),
-    "exact": (dict(distill_source="base"), True),
-    "noise_critic": (dict(distill_source="stored", td_bootstrap="noise_critic"), True),
-    "refreshed": (dict(distill_source="stored", td_bootstrap="refreshed"), True),
+    "exact": (dict(distill_source="base", td_bootstrap="action_critic"), True),
+    "noise_critic": (dict(distill_source="stored", pairs_per_row=4, td_bootstrap="noise_critic"), True),
+    "refreshed": (dict(distill_source="stored", pairs_per_row=4, td_bootstrap="refreshed"), True),
     "refreshed_fresh": (dict(distill_source="base", td_bootstrap="refreshed"), True),
 }
 
@@ -166,16 +167,16 @@ def main():
                                    dataclasses.replace(cfg, **overrides), device=base.device)
         set_fast_layers(agents[name], PATHS[name][1])
     g = torch.Generator().manual_seed(0)
-    pairs = max(a.pairs_per_row for a in agents.values())
-    buffer = filled_buffer(pairs, base, dims, 4096, args.terminal_fraction, g)
     m = DFExpEnseConfig().spec().m  # candidates per agent of the default exploration
+    pairs = max(a.row_pairs(m) for a in agents.values())
+    buffer = filled_buffer(pairs, base, dims, 4096, args.terminal_fraction, g)
     sync = torch.cuda.synchronize if base.device.type == "cuda" else (lambda: None)  # time the GPU's work, not its queue
     rounds = {n: make_round(n, a, bases[PATHS[n][1]][0], buffer, args.n_envs, m, g, sync) for n, a in agents.items()}
     default = agents["default"].cfg
     print(f"base: {source}; DDIM {base.num_inference_steps}; agent hidden {cfg.hidden} x {cfg.layers}, "
           f"K={cfg.ensemble_size}; batch {cfg.batch_size}; gradient_steps {cfg.gradient_steps} per round, "
-          f"noise_critic_steps {cfg.noise_critic_steps} per round (per_step: {reference_steps} per gradient step); default distill_source {default.distill_source!r} ({pairs} pairs per "
-          f"row where stored); fleet {args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
+          f"noise_critic_steps {cfg.noise_critic_steps} per round (per_step: {reference_steps} per gradient step); default distill_source {default.distill_source!r}, td_bootstrap "
+          f"{default.td_bootstrap!r} ({pairs} pairs per row where stored); fleet {args.n_envs} x {m} candidates; terminal rows {args.terminal_fraction:.0%}; "
           f"torch threads {torch.get_num_threads()}; {allocator}" + (f"; device {base.device}" if base.device.type != "cpu" else "")
           + (f"; algorithm from {args.config}" if args.config else ""))
     for fn in rounds.values():  # warm-up (and the fast base's trace)
@@ -187,7 +188,8 @@ def main():
     rate = {n: cfg.gradient_steps * args.rounds / t for n, t in spent.items()}
     notes = {"per_step": "the earlier update: distillation in every step, fresh pairs, LeRobot's U-Net modules, "
                          "PyTorch's tanh",
-             "default": f"the default: reference schedule, distill_source {default.distill_source!r}, fast sampling",
+             "default": f"the default: reference schedule, distill_source {default.distill_source!r}, td_bootstrap "
+                        f"{default.td_bootstrap!r}, fast sampling",
              "exact": "paper-exact sampling: reference schedule, fresh pairs through the base, fast sampling",
              "noise_critic": "approximation, not a default: stored pairs, TD bootstrap through Q^W, no base in a step",
              "refreshed": f"approximation: stored pairs, a' kept per row, {cfg.refresh_rows} remade per collection call",

@@ -37,12 +37,14 @@ def test_new_rows_wait_for_their_a_and_terminal_rows_need_none(tiny_base):
     buffer.add(**rows)
     assert buffer.data["next_chunk_made"][:4].tolist() == [MISSING, NOT_NEEDED, MISSING, MISSING]
     assert sorted(buffer.stale_rows(8).tolist()) == [0, 2, 3]  # the terminal row is never refreshed
+    assert len(buffer) == 4 and buffer.sampleable() == 1  # what the trainer's start of learning waits for
     for _ in range(5):  # only the terminal row is ready: sampling draws it alone
         assert buffer.sample(4)["terminal"].all()
     buffer.set_next_chunks(torch.tensor([2]), torch.ones(1, dims["chunk_dim"]), made=0)
     buffer.set_next_chunks(torch.tensor([0]), torch.ones(1, dims["chunk_dim"]), made=1)
     assert buffer.stale_rows(2).tolist() == [3, 2]  # missing first, then the oldest
     assert set(buffer.sample(64)["next_chunk_made"].tolist()) == {0, 1, NOT_NEEDED}
+    assert buffer.sampleable() == 3
 
 
 def test_an_empty_ready_set_is_an_error_not_a_silent_batch(tiny_base):
@@ -80,7 +82,8 @@ def test_a_resumed_refresher_continues_the_count(tiny_base):
 
 
 def test_critic_step_bootstraps_through_the_kept_a_prime_without_the_base(tiny_base):
-    agent = tiny_agent(tiny_base, td_bootstrap="refreshed", distill_source="stored", gamma=0.9, target_heads=0)
+    agent = tiny_agent(tiny_base, td_bootstrap="refreshed", distill_source="stored", pairs_per_row=4, gamma=0.9,
+                       target_heads=0)
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     batch["next_chunk"] = torch.rand(16, agent_dims(tiny_base)["chunk_dim"]) * 2 - 1
     with torch.no_grad():
@@ -128,9 +131,25 @@ def test_a_refreshed_finetune_learns_from_ready_rows_and_logs_the_age(tmp_path, 
     assert main(["finetune", f"--base.path={tiny_base_dir}", "--total_env_steps=80", "--eval_every=40",
                  "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", SHORT_EPISODES,
                  f"--output_dir={out}", "--algorithm.td_bootstrap=refreshed", "--algorithm.distill_source=stored",
+                 "--algorithm.pairs_per_row=2",
                  "--algorithm.hidden=16", "--algorithm.layers=2", "--algorithm.ensemble_size=2",
                  "--algorithm.batch_size=8"]) == 0
     import json
 
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["updates"] > 0 and np.isfinite(rows[-1]["next_chunk_age"])
+
+
+def test_the_default_learner_calls_no_base_in_a_round(tiny_base):
+    """DSRLConfig's defaults: the kept a' (refreshed) and the candidates' pairs (collected): a round trains Q^A,
+    Q^W and the actor without calling the base."""
+    agent = tiny_agent(tiny_base)
+    assert (agent.cfg.td_bootstrap, agent.cfg.distill_source, agent.pairs_per_row) == ("refreshed", "collected", 0)
+    assert agent.refresh_rows == 8 and agent.row_pairs(3) == 3
+    batch = synthetic_batch(tiny_base, pairs_from=agent)
+    batch["next_chunk"] = torch.rand(16, agent_dims(tiny_base)["chunk_dim"]) * 2 - 1
+    nets = (agent.q_action, agent.q_noise, agent.actor)
+    before = [[p.detach().clone() for p in net.parameters()] for net in nets]
+    agent.train_round(lambda: batch, NoBase(tiny_base), torch.Generator().manual_seed(2))
+    for net, old in zip(nets, before, strict=True):
+        assert any(not torch.equal(p, q) for p, q in zip(net.parameters(), old, strict=True))

@@ -172,3 +172,34 @@ def test_rows_carry_distillation_pairs_of_their_own_state_made_in_the_decisions_
     buffer = ReplayBuffer(64, dims["obs_dim"], 16, dims["chunk_dim"], distill_pairs=agent.pairs_per_row)
     buffer.add(**{k: v for k, v in flat.items() if k != "agent"})
     assert buffer.sample(5)["distill_chunk"].shape == (5, 3, dims["chunk_dim"])
+
+
+@pytest.mark.parametrize("made", [0, 2])
+def test_collected_pairs_are_the_decisions_candidates_then_the_made_ones(tiny_base, made):
+    """distill_source='collected': a row carries its decision's M candidates (w, pi_dp(s, w)), the executed one
+    among them, then `made` N(0, I) pairs; the base call is the decision's own and grows by the made pairs only."""
+    venv = fleet(AGENTS)
+    dims = agent_dims(tiny_base)
+    cfg = DSRLConfig(hidden=16, layers=2, ensemble_size=4, distill_source="collected", pairs_per_row=made)
+    agent = DSRLNAAgent(dims["obs_dim"], tiny_base.noise_shape, dims["chunk_dim"], cfg)
+    collector = FleetCollector(venv, tiny_base, agent, ExplorationConfig(m=3, p=1, alpha=0.5), seed=0)
+    collector.reset()
+    calls = []
+    original = tiny_base.sample_conditioned
+    chunks_made = lambda w: w.shape[0] * (w.shape[1] if w.ndim == 4 else 1)  # noqa: E731 - [n, M, H, A] or [n, H, A]
+    tiny_base.sample_conditioned = lambda s, w: calls.append(chunks_made(w)) or original(s, w)
+    try:
+        rows = [r for r in (collector.step() for _ in range(9)) if r is not None]
+    finally:
+        del tiny_base.sample_conditioned
+    flat = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+    n = len(flat["reward"])
+    assert agent.row_pairs(3) == 3 + made and flat["distill_noise"].shape == (n, 3 + made, 16)
+    stats = collector.stats  # one base call per decision: the candidates, and the made pairs of the deciding rows
+    assert len(calls) == stats.norm_sets and sum(calls) == stats.norm_candidates + made * stats.decisions
+    executed = (flat["distill_noise"][:, :3] == flat["noise"].unsqueeze(1)).all(-1)
+    assert (executed.sum(1) == 1).all()  # the chunk the row executed is one of its candidate pairs
+    torch.testing.assert_close(flat["distill_chunk"][:, :3][executed], flat["chunk"], atol=0, rtol=0)
+    w = flat["distill_noise"].reshape(n, 3 + made, *tiny_base.noise_shape)
+    torch.testing.assert_close(flat["distill_chunk"], tiny_base.sample_conditioned(flat["obs"], w).flatten(2),
+                               atol=1e-5, rtol=0)

@@ -143,7 +143,8 @@ def test_the_guard_sees_default_device_and_literal_device_tensors_made_by_the_le
 
 # ---- whole runs under the guard -------------------------------------------------------------------------------------
 @pytest.mark.parametrize("preset,extra", [
-    ("dfexpense_sample", ["--algorithm.target_heads=2", "--algorithm.distill_source=stored", "--checkpoint_every=40"]),
+    ("dfexpense_sample", ["--algorithm.target_heads=2", "--algorithm.distill_source=stored",
+                          "--algorithm.pairs_per_row=2", "--checkpoint_every=40"]),
     # The explorers' runs are slow under the guard (every torch call inspected): kept out of the 4-minute default run.
     pytest.param("e3b_state", ["--explorer.batch_size=8", "--explorer.hidden=16"], marks=pytest.mark.slow),
     pytest.param("plan2explore", ["--algorithm.update_path=per_step", "--explorer.batch_size=8",

@@ -165,7 +165,7 @@ def test_critic_step_is_the_td_formula_with_the_base_only_on_bootstrapping_rows(
 
 
 def test_distillation_is_the_formula_and_uses_stored_pairs_without_the_base(tiny_base):
-    agent = tiny_agent(tiny_base, distill_source="stored")
+    agent = tiny_agent(tiny_base, distill_source="stored", pairs_per_row=4)
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     w, a = pick_pairs(batch, torch.Generator().manual_seed(5))  # the pairs distill draws with the same generator
     with torch.no_grad():  # Q^W_k(s, w) regresses on the online Q^A_k(s, pi_dp(s, w)), head by head
@@ -206,7 +206,7 @@ def test_round_path_gives_the_same_q_action_update_as_the_per_step_path(tiny_bas
 
 
 def test_noise_critic_bootstrap_is_its_formula_and_calls_no_base(tiny_base):
-    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", distill_source="stored", gamma=0.9,
+    agent = tiny_agent(tiny_base, td_bootstrap="noise_critic", distill_source="stored", pairs_per_row=4, gamma=0.9,
                        target_heads=0, backup_entropy=True)
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     with torch.no_grad():
@@ -231,7 +231,7 @@ def test_the_temperature_adapts_from_the_references_start(tiny_base):
     # lr 3e-3 for 100 rounds moves log alpha as far as 1e-3 for 300 would; stored pairs and the Q^W bootstrap
     # spare every base call (the temperature's step does not depend on the TD target's path).
     agent = tiny_agent(tiny_base, init_temperature=1.0, noise_critic_steps=1, lr=3e-3, distill_source="stored",
-                       td_bootstrap="noise_critic")
+                       pairs_per_row=4, td_bootstrap="noise_critic")
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     g = torch.Generator().manual_seed(0)
     for _ in range(100):
@@ -259,11 +259,14 @@ def test_replay_rows_keep_their_distillation_pairs(tiny_base):
     ("action_magnitude", -1.0), ("hidden", 0), ("layers", 0), ("ensemble_size", 0), ("gradient_steps", -1),
     ("noise_critic_steps", -1), ("target_heads", -1), ("init_temperature", 0.0),
     ("target_entropy", float("nan")), ("activation", "gelu"), ("update_path", "fast"), ("distill_source", "x"),
-    ("td_bootstrap", "q"), ("batch_size", 2.5), ("pairs_per_row", 0), ("backup_entropy", "no"),
+    ("td_bootstrap", "q"), ("batch_size", 2.5), ("pairs_per_row", -1), ("backup_entropy", "no"),
+    ("refresh_rows", 0),
 ])
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ConfigError, match=field):
         DSRLConfig(**{field: value})
+    with pytest.raises(ConfigError, match="pairs_per_row=0"):  # 'stored' has no other pairs
+        DSRLConfig(distill_source="stored", pairs_per_row=0)
     assert dataclasses.replace(DSRLConfig(), gamma=1.0, tau=1.0, target_heads=10, noise_critic_steps=0)
 
 

@@ -15,6 +15,7 @@ import torch
 from conftest import SHORT_EPISODES, tiny_args
 
 from lerobot_dfx.cli import main
+from lerobot_dfx.rl.buffer import NEXT_CHUNK_FIELDS
 from lerobot_dfx.rl.checkpoint import load_latest_checkpoint
 
 STEPS, EVAL_EVERY, CHECKPOINT_EVERY, CRASH_AFTER = 160, 40, 80, 120
@@ -79,15 +80,17 @@ def test_sigkill_mid_run_then_resume_keeps_every_checkpointed_transition(tiny_ba
     assert final_step == STEPS
     n = saved["buffer"]["reward"].shape[0]
     for key, rows in saved["buffer"].items():  # every transition up to the checkpoint is in the buffer, in place
-        if key != "ptr":
+        if key != "ptr" and key not in NEXT_CHUNK_FIELDS:  # a' (td_bootstrap='refreshed') is remade by design
             assert torch.equal(final["buffer"][key][:n], rows), key
+    assert set(NEXT_CHUNK_FIELDS) <= set(saved["buffer"])  # the default learner's kept a' is checkpointed too
     assert final["buffer"]["reward"].shape[0] > n
     # Counters continue from the checkpoint rather than restarting.
     assert final["stats"]["env_steps"] == STEPS and final["stats"]["decisions"] > saved["stats"]["decisions"]
     assert final["loop"]["updates"] > saved["loop"]["updates"] == saved["metrics_rows"][-1]["updates"]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == list(range(0, STEPS + 1, EVAL_EVERY))  # each eval once, none lost or repeated
-    assert rows[: len(saved["metrics_rows"])] == saved["metrics_rows"]
+    as_text = lambda r: json.dumps(r, sort_keys=True)  # noqa: E731 - NaN (e.g. a' age before any row) equals NaN
+    assert list(map(as_text, rows[: len(saved["metrics_rows"])])) == list(map(as_text, saved["metrics_rows"]))
     assert all(f.suffix in (".json", ".safetensors") for f in (out / "checkpoints").rglob("*") if f.is_file())
 
 

@@ -31,3 +31,7 @@ algorithm:
   gradient_steps: 1
   target_heads: 2
   backup_entropy: false
+  distill_source: collected  # Q^W distilled on the decisions' candidates (w, pi_dp(s, w)): no base call of its own
+  pairs_per_row: 0
+  td_bootstrap: refreshed  # a' kept per replay row, refresh_rows remade in each collection base call
+  refresh_rows: 8

@@ -30,4 +30,5 @@ algorithm:
   target_heads: 0  # min over all K target heads, as the reference
   update_path: round  # the reference's schedule: the distillation steps once per training call
   distill_source: base  # fresh w ~ N(0, I) through the base at every distillation step, as the reference
+  td_bootstrap: action_critic  # a' = pi_dp(s', w'), w' ~ pi_theta(s') through the base in every update, as the reference
   gradient_steps: 20

@@ -17,9 +17,9 @@ variants:
   exact:
     algorithm: {distill_source: base, td_bootstrap: action_critic}
   stored:
-    algorithm: {distill_source: stored, td_bootstrap: action_critic}
+    algorithm: {distill_source: stored, pairs_per_row: 4, td_bootstrap: action_critic}
   approx:
-    algorithm: {distill_source: stored, td_bootstrap: noise_critic}
+    algorithm: {distill_source: stored, pairs_per_row: 4, td_bootstrap: noise_critic}
   heads2:  # the exact learner with REDQ's random pair of target heads instead of the min over all K = 10
     algorithm: {distill_source: base, td_bootstrap: action_critic, target_heads: 2}
   nobackup:  # the exact learner without the entropy bonus in the TD target (backup_entropy false)

@@ -21,18 +21,22 @@ x (Q^A TD step, actor and temperature step, Polyak), each on a fresh replay batc
 distillation steps of Q^W once, each on a fresh replay batch. "per_step" is the earlier update (distillation inside
 every gradient step, all on that step's batch, pairs through the base), kept as the benchmarks' baseline.
 
-**Where the base is called**: distillation pairs (w ~ N(0, I), pi_dp(s, w)) are drawn fresh through the base at
-every distillation step (`distill_source="base"`, the paper's sampling, default), or come from the replay rows that
-were stored with one (`"stored"`, `lerobot_dfx.agents.distillation`; rows without fall back to fresh draws): no
-base call in the distillation, but one fixed w per row (see the field's comment for why it is not the default). The TD target calls
-the base only on rows that bootstrap (not terminal); a round's first a' and its fresh pairs share one base call
-(`_prefetch`: the same samples). `td_bootstrap="refreshed"` keeps one a' per replay row, remade for a few rows in
-each collection base call (`lerobot_dfx.agents.bootstrap`; an approximation: a' lags the actor, and on the main job
-it learned slower than the exact target, docs/results/builtin_refreshed/). `td_bootstrap="noise_critic"` replaces
+**Where the base is called** (`distill_source`, `td_bootstrap`). The default calls no base in an update: the
+TD target's a' = pi_dp(s', w') is kept per replay row (`td_bootstrap="refreshed"`, `lerobot_dfx.agents.bootstrap`:
+w' drawn by the actor when the row's a' was made, `refresh_rows` rows remade in each collection base call; a'
+lags the actor), and Q^W is distilled on the pairs the collection's base call computed anyway, each row's
+decision's M candidates (w, pi_dp(s, w)) (`distill_source="collected"`: DF-ExpEnse's BC-SR w ~ N(0, I) and the
+actor's samples, so the distillation's w follow the collection's candidates, not N(0, I) alone). Both are
+approximations of the paper's sampling; on the main job they learned like the exact path on the same seeds
+(docs/results/builtin_collected/). The paper's sampling: `distill_source="base"` (fresh w ~ N(0, I) through the
+base at every distillation step) and `td_bootstrap="action_critic"` (a' through the base for the rows that
+bootstrap, a round's first a' and its fresh pairs in one base call: `_prefetch`, the same samples).
+`distill_source="stored"` makes pairs_per_row N(0, I) pairs per row in the collection's call (few fixed w per
+state: it learned slower, docs/results/builtin_stored_pairs/). `td_bootstrap="noise_critic"` replaces
 min_k Q^A_targ(s', pi_dp(s', w')) by min_k Q^W_k(s', w') (no base call in a gradient step): an approximation
-beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target), off by default: on the
-same seed it collapsed where the exact target learned (built-in task: 0.52 vs 0.96 at 12k env steps; Lift: 0.30 ->
-0.00 over 40k; docs/results/learner_builtin/, docs/results/lift_learner/).
+beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target): on the same seed it
+collapsed where the exact target learned (built-in task: 0.52 vs 0.96 at 12k env steps; Lift: 0.30 -> 0.00 over
+40k; docs/results/learner_builtin/, docs/results/lift_learner/).
 """
 
 from __future__ import annotations
@@ -111,23 +115,23 @@ class DSRLConfig(AlgorithmConfig):
     # 'round': the reference's schedule (train_round: distillation once per call); 'per_step': distillation in
     # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
     update_path: str = "round"
-    # Distillation pairs: 'base' (fresh w ~ N(0, I) through the base at every distillation step, the paper's
-    # sampling) or 'stored' (pairs_per_row pairs made in the collection's base call of each row's decision; rows
-    # without fall back to fresh ones): 1.85x learner updates/s; on the built-in task, two seeds, final eval 0.49 /
-    # 0.98 vs 0.96 / 0.85 with fresh pairs (docs/results/learner_builtin/): not distinguishable, not the default.
-    # 'collected': the pairs the collection's base call computes anyway, the decision's M candidates (w,
-    # pi_dp(s, w)) (BC-SR's w ~ N(0, I), the others the actor's w), plus pairs_per_row N(0, I) pairs (may be 0).
-    distill_source: str = "base"
-    # Pairs w ~ N(0, I) stored per replay row under distill_source='stored' or 'collected' (made in the collector's
-    # base call of the decision; each distillation step uses one of a row's pairs, drawn at random).
-    pairs_per_row: int = 4
-    # TD bootstrap: 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), the paper) or 'noise_critic' (min Q^W(s', w'):
-    # no base call per gradient step; an approximation that collapsed on the built-in task and Lift, seed 0).
-    # 'refreshed': min Q^A_targ(s', a') with a' = pi_dp(s', w') kept per replay row, w' drawn by the actor when it
-    # was made, `refresh_rows` rows remade in each collection base call (lerobot_dfx.agents.bootstrap): no base call
-    # in a gradient step; a' lags the actor. Main job, same seeds (docs/results/builtin_refreshed/): with fresh
-    # distillation pairs it learned like the exact target (2 seeds); with stored pairs (4.85x learner) slower.
-    td_bootstrap: str = "action_critic"
+    # Distillation pairs: 'collected' (default: each row's decision's M candidates (w, pi_dp(s, w)), which the
+    # collection's base call computes anyway (BC-SR's w ~ N(0, I), the others the actor's), plus pairs_per_row
+    # N(0, I) pairs), 'base' (fresh w ~ N(0, I) through the base at every distillation step: the paper's sampling)
+    # or 'stored' (pairs_per_row N(0, I) pairs made in the collection's base call of each row's decision; few fixed
+    # w per state: slower learning on the main job, docs/results/builtin_stored_pairs/). Rows without pairs (e.g.
+    # offline demos) fall back to fresh ones. Main job, same seeds: docs/results/builtin_collected/.
+    distill_source: str = "collected"
+    # N(0, I) pairs made per replay row in the collector's base call of the decision ('stored': at least 1;
+    # 'collected': on top of the candidates); each distillation step uses one of a row's pairs, drawn at random.
+    pairs_per_row: int = 0
+    # TD bootstrap: 'refreshed' (default: min Q^A_targ(s', a') with a' = pi_dp(s', w') kept per replay row, w' drawn
+    # by the actor when it was made, `refresh_rows` rows remade in each collection base call; no base call in a
+    # gradient step; a' lags the actor: on the main job it learned like the exact target,
+    # docs/results/builtin_refreshed/), 'action_critic' (min Q^A_targ(s', pi_dp(s', w')), w' ~ pi_theta(s') now
+    # through the base: the paper's) or 'noise_critic' (min Q^W(s', w'): an approximation that collapsed on the
+    # built-in task and Lift, seed 0).
+    td_bootstrap: str = "refreshed"
     # Replay rows whose a' is remade per collection base call under td_bootstrap='refreshed' (rows without one first,
     # then the oldest).
     refresh_rows: int = 8
@@ -154,7 +158,7 @@ class DSRLConfig(AlgorithmConfig):
         one_of(self, "update_path", UPDATE_PATHS)
         one_of(self, "distill_source", DISTILL_SOURCES)
         one_of(self, "td_bootstrap", TD_BOOTSTRAPS)
-        at_least(self, "pairs_per_row", 0 if self.distill_source == "collected" else 1)  # 'collected' has candidates
+        at_least(self, "pairs_per_row", 1 if self.distill_source == "stored" else 0)  # stored: the only pairs
         one_of(self, "actor_init", ("prior", "default"))
         one_of(self, "backup_entropy", (True, False))
 

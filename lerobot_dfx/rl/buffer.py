@@ -67,6 +67,12 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
+    def sampleable(self) -> int:
+        """Rows `sample` can draw: all of them, or (next_chunks) those whose a' exists or is not needed."""
+        if not self.next_chunks:
+            return self.size
+        return int((self.data["next_chunk_made"][: self.size] != MISSING).sum())
+
     def add(self, **rows: Tensor) -> None:
         """Add a batch of transitions: every field of `fields` as a tensor with the same leading size."""
         missing = set(self.fields) - set(rows)

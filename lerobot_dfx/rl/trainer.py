@@ -195,8 +195,8 @@ class Trainer:
                     self.evaluate_and_checkpoint(steps)
                     if steps >= cfg.total_env_steps:
                         break
-                decisions, buffered = self.collect_step()
-                if decisions and buffered >= cfg.learning_starts:
+                decisions, buffered, shards_without_rows = self.collect_step()
+                if decisions and buffered >= cfg.learning_starts and not shards_without_rows:
                     self.train(decisions)
         except RuntimeError as err:  # under torchrun, a collective failing means a shard died or cannot be reached
             if self.world == 1:
@@ -208,20 +208,20 @@ class Trainer:
             self.close()
         return self.finish()
 
-    def collect_step(self) -> tuple[int, int]:
+    def collect_step(self) -> tuple[int, int, int]:
         """One env step of the fleet; the finished decisions' rows into the buffer. Returns the fleet's number of
-        finished decisions and of buffered rows (summed over the shards: every shard takes the same updates)."""
+        finished decisions, of buffered rows and of shards with no row the learner can sample yet (a row whose kept
+        a' is not made cannot be), all summed over the shards: every shard takes the same updates."""
         rows = self.collector.step()
         self.bar.update(self.cfg.n_envs * self.world)
         decisions = 0 if rows is None else len(rows["reward"])
         if rows is not None and (rows := self.nstep.add(rows)) is not None:
             self.buffer.add(**rows)
-        buffered = len(self.buffer)
+        counts = (decisions, len(self.buffer), int(self.buffer.sampleable() == 0))
         if self.world > 1:
-            totals = self.ctx.all_reduce_sum(torch.tensor([decisions, buffered], dtype=torch.float64,
-                                                          device=self.ctx.device))
-            decisions, buffered = (int(x) for x in totals)
-        return decisions, buffered
+            totals = self.ctx.all_reduce_sum(torch.tensor(counts, dtype=torch.float64, device=self.ctx.device))
+            counts = tuple(int(x) for x in totals)
+        return counts
 
     def train(self, decisions: int) -> None:
         """`gradient_steps` updates per finished fleet decision round (fractional rounds owed to later steps), as
