@@ -267,14 +267,21 @@ class DSRLNAAgent(nn.Module):
         return self.actor.deterministic(s).reshape(s.shape[0], *self.noise_shape)
 
     @property
+    def _reads_replay_extras(self) -> bool:
+        """Whether updates read the rows' stored pairs and kept a' ('per_step' draws everything through the base,
+        so the collector need not make them)."""
+        return self.cfg.update_path == "round"
+
+    @property
     def pairs_per_row(self) -> int:
         """Pairs w ~ N(0, I) the collection's base call makes per deciding row (0: none)."""
-        return self.cfg.pairs_per_row if self.cfg.distill_source in ("stored", "collected") else 0
+        stores = self.cfg.distill_source in ("stored", "collected") and self._reads_replay_extras
+        return self.cfg.pairs_per_row if stores else 0
 
     @property
     def keeps_candidate_pairs(self) -> bool:
         """Whether a row's distillation pairs include its decision's candidates (distill_source='collected')."""
-        return self.cfg.distill_source == "collected"
+        return self.cfg.distill_source == "collected" and self._reads_replay_extras
 
     def row_pairs(self, candidates: int) -> int:
         """Distillation pairs a replay row carries with `candidates` per decision (0: the distillation draws fresh
@@ -284,7 +291,7 @@ class DSRLNAAgent(nn.Module):
     @property
     def refresh_rows(self) -> int:
         """Rows whose TD bootstrap chunk the collector remakes per base call (0: the TD target calls the base)."""
-        return self.cfg.refresh_rows if self.cfg.td_bootstrap == "refreshed" else 0
+        return self.cfg.refresh_rows if self.cfg.td_bootstrap == "refreshed" and self._reads_replay_extras else 0
 
     @torch.no_grad()
     def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:

@@ -89,7 +89,7 @@ class FleetCollector:
         self.pairs_per_row = getattr(agent, "pairs_per_row", 0)  # N(0, I) pairs the base call makes per row (DSRL-NA)
         # DSRL-NA distill_source='collected': a row's pairs are its decision's candidates, then those N(0, I) pairs.
         self.keeps_candidates = getattr(agent, "keeps_candidate_pairs", False)
-        self.row_pairs = self.pairs_per_row + (self.spec.m if self.keeps_candidates else 0)
+        self.row_pairs = agent.row_pairs(self.spec.m) if hasattr(agent, "row_pairs") else self.pairs_per_row
         self.n = venv.num_envs
         self.generator = torch.Generator().manual_seed(seed)
         self.seed = seed

@@ -210,14 +210,17 @@ class Trainer:
 
     def collect_step(self) -> tuple[int, int, int]:
         """One env step of the fleet; the finished decisions' rows into the buffer. Returns the fleet's number of
-        finished decisions, of buffered rows and of shards with no row the learner can sample yet (a row whose kept
-        a' is not made cannot be), all summed over the shards: every shard takes the same updates."""
+        finished decisions, of buffered rows and of shards with no row the learner can sample yet before its first
+        update (a row whose kept a' is not made cannot be), all summed over the shards: every shard takes the same
+        updates."""
         rows = self.collector.step()
         self.bar.update(self.cfg.n_envs * self.world)
         decisions = 0 if rows is None else len(rows["reward"])
         if rows is not None and (rows := self.nstep.add(rows)) is not None:
             self.buffer.add(**rows)
-        counts = (decisions, len(self.buffer), int(self.buffer.sampleable() == 0))
+        # Once learning has started every shard has sampleable rows for good: no O(rows) count per env step after.
+        waiting = self.loop.updates == 0 and self.buffer.sampleable() == 0
+        counts = (decisions, len(self.buffer), int(waiting))
         if self.world > 1:
             totals = self.ctx.all_reduce_sum(torch.tensor(counts, dtype=torch.float64, device=self.ctx.device))
             counts = tuple(int(x) for x in totals)
