@@ -10,7 +10,15 @@ import torch.nn.functional as F  # noqa: N812
 from conftest import random_history
 from torch import nn
 
-from lerobot_dfx.policies.fast_sampling import FastMish, TracedUNet, mish, use_fast_mish
+from lerobot_dfx.policies.fast_sampling import (
+    FastMish,
+    MatmulConv1d,
+    TracedUNet,
+    conv1d_as_matmul,
+    mish,
+    use_fast_mish,
+    with_matmul_convs,
+)
 from lerobot_dfx.policies.frozen_base import FrozenBase
 
 
@@ -30,6 +38,37 @@ def test_use_fast_mish_replaces_every_mish_and_keeps_the_state_dict():
     assert use_fast_mish(net) == 2
     assert sum(type(m) is FastMish for m in net.modules()) == 2 and not any(type(m) is nn.Mish for m in net.modules())
     assert list(net.state_dict()) == keys
+
+
+@pytest.mark.parametrize(("cin", "cout", "k", "stride", "pad", "bias"),
+                         [(2, 32, 5, 1, 2, True), (32, 32, 3, 2, 1, True), (32, 2, 1, 1, 0, True), (3, 4, 4, 3, 0, False)])
+def test_a_convolution_as_a_matmul_equals_conv1d(cin, cout, k, stride, pad, bias):
+    conv = nn.Conv1d(cin, cout, k, stride=stride, padding=pad, bias=bias)
+    x = torch.randn(7, cin, 9)
+    torch.testing.assert_close(conv1d_as_matmul(conv, x), conv(x), rtol=1e-5, atol=1e-5)
+
+
+def test_with_matmul_convs_switches_plain_convolutions_of_a_copy():
+    net = nn.Sequential(nn.Conv1d(2, 4, 3, padding=1), nn.Conv1d(4, 4, 3, padding=2, dilation=2),
+                        nn.Conv1d(4, 4, 3, groups=2), nn.Conv1d(4, 4, 3, padding="same"), nn.ConvTranspose1d(4, 4, 2))
+    copy, switched = with_matmul_convs(net)
+    assert switched == 1 and type(copy[0]) is MatmulConv1d and [type(m) for m in copy[1:]] == [type(m) for m in net[1:]]
+    assert type(net[0]) is nn.Conv1d  # the original is left as it was
+    assert list(copy.state_dict()) == list(net.state_dict())
+    x = torch.randn(3, 2, 6)
+    torch.testing.assert_close(copy(x), net(x), rtol=1e-5, atol=1e-5)
+
+
+def test_small_and_large_batches_get_their_own_traces_and_lerobots_chunks(tiny_base_dir):
+    fast = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4)
+    fast._unet.trace_after, fast._unet.matmul_conv_max_batch = 0, 4
+    reference = FrozenBase.from_pretrained(tiny_base_dir, num_inference_steps=4, fast_sampling=False)
+    for batch in (5, 2):  # over the matmul convolutions' batch limit, then under it
+        obs = random_history(fast, batch, seed=batch)
+        noise = torch.randn(batch, *fast.noise_shape, generator=torch.Generator().manual_seed(batch))
+        torch.testing.assert_close(fast.sample(obs, noise), reference.sample(obs, noise), rtol=1e-5, atol=1e-5)
+    assert sorted(key[-1] for key in fast._unet._traces) == [False, True]
+    assert all(trace is not None for trace in fast._unet._traces.values())
 
 
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])

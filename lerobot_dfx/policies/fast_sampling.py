@@ -19,19 +19,28 @@ arithmetic (scripts/bench_base_kernels.py):
   drops it, tracing fails and sampling stays eager, as fast as before. torch.compile is not the replacement on
   CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms eager at B = 128, one thread), and its
   compile time (~35 s) would dominate a short run.
+- **Convolutions at small batches.** The collection's base calls (the fleet's 4 x 3 candidates plus the refreshed
+  rows' a', B = 20) spend most of a U-Net call in oneDNN's convolution, ~170 us for a [20, 64, 4] input where the
+  same arithmetic as one matmul over im2col columns takes ~100 us. A trace for batches of at most
+  MATMUL_CONV_MAX_BATCH rows on the CPU is made from a copy of the U-Net whose Conv1d layers compute that way
+  (`MatmulConv1d`, the same weights); larger batches (a learner batch's 128 a') keep oneDNN's kernel, which is as
+  fast or faster there (scripts/bench_base_kernels.py).
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import warnings
 
 import torch
+import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
 logger = logging.getLogger(__name__)
 SOFTPLUS_THRESHOLD = 20.0
 TRACE_AFTER = 256  # eager U-Net calls before the trace (0.3 s to make, ~1.5 ms saved per call)
+MATMUL_CONV_MAX_BATCH = 48  # rows: up to here a trace runs the convolutions as matmuls (on the CPU; even at 64)
 TRACE_TOLERANCE = 1e-4  # largest |trace - eager| accepted on the first call's inputs (outputs are O(1) noise)
 
 
@@ -59,15 +68,47 @@ def use_fast_mish(module: nn.Module) -> int:
     return replaced
 
 
+def conv1d_as_matmul(conv: nn.Conv1d, x: Tensor) -> Tensor:
+    """conv(x) for x [B, C, L] as one matmul over im2col columns (zero padding, groups 1, dilation 1)."""
+    (k,), (stride,), (pad,) = conv.kernel_size, conv.stride, conv.padding
+    if pad:
+        x = F.pad(x, (pad, pad))
+    cols = x.unfold(2, k, stride)  # [B, C, L_out, k], a view
+    b, c, length, _ = cols.shape
+    cols = cols.transpose(1, 2).reshape(b * length, c * k)
+    weight = conv.weight.reshape(conv.out_channels, c * k).t()
+    out = cols @ weight if conv.bias is None else torch.addmm(conv.bias, cols, weight)
+    return out.view(b, length, -1).transpose(1, 2)
+
+
+class MatmulConv1d(nn.Conv1d):
+    """nn.Conv1d computed by `conv1d_as_matmul` (a subclass: the same parameters and state dict)."""
+
+    def forward(self, input: Tensor) -> Tensor:  # noqa: A002 - nn.Conv1d's signature
+        return conv1d_as_matmul(self, input)
+
+
+def with_matmul_convs(module: nn.Module) -> tuple[nn.Module, int]:
+    """A copy of `module` whose plain Conv1d layers (zero padding given as sizes, groups 1, dilation 1) are
+    MatmulConv1d; returns (the copy, how many were switched)."""
+    module, switched = copy.deepcopy(module), 0
+    for m in module.modules():
+        if (type(m) is nn.Conv1d and m.groups == 1 and m.dilation == (1,) and m.padding_mode == "zeros"
+                and isinstance(m.padding, tuple)):
+            m.__class__ = MatmulConv1d
+            switched += 1
+    return module, switched
+
+
 class TracedUNet(nn.Module):
     """unet(x, timestep, global_cond) through a frozen TorchScript trace of `unet` (inference only: no gradients,
     the weights are baked in, so a trace is made again if the U-Net moves to another device). It stands in for the
     model's U-Net only during a sampling call (lerobot_internals.conditional_sample), so the policy's module tree
     and state dict never hold it."""
 
-    def __init__(self, unet: nn.Module, trace_after: int = TRACE_AFTER):
+    def __init__(self, unet: nn.Module, trace_after: int = TRACE_AFTER, matmul_conv_max_batch: int = MATMUL_CONV_MAX_BATCH):
         super().__init__()
-        self.unet, self.trace_after = unet, trace_after
+        self.unet, self.trace_after, self.matmul_conv_max_batch = unet, trace_after, matmul_conv_max_batch
         self._traces: dict[tuple, torch.jit.ScriptModule | None] = {}
         self._eager_calls: dict[tuple, int] = {}
 
@@ -75,9 +116,10 @@ class TracedUNet(nn.Module):
         timestep = torch.as_tensor(timestep, device=x.device)
         if timestep.ndim == 0:
             timestep = timestep.expand(x.shape[0])
-        key = (x.device, x.dtype, timestep.dtype, global_cond is None)
+        small = x.device.type == "cpu" and x.shape[0] <= self.matmul_conv_max_batch
+        key = (x.device, x.dtype, timestep.dtype, global_cond is None, small)
         if key not in self._traces and self._eager_calls.get(key, 0) >= self.trace_after:
-            self._traces[key] = self._trace(x, timestep, global_cond)
+            self._traces[key] = self._trace(x, timestep, global_cond, matmul_convs=small)
         trace = self._traces.get(key)
         if trace is None:
             self._eager_calls[key] = self._eager_calls.get(key, 0) + 1
@@ -85,13 +127,16 @@ class TracedUNet(nn.Module):
         return trace(x, timestep) if global_cond is None else trace(x, timestep, global_cond)
 
     @torch.no_grad()
-    def _trace(self, x: Tensor, timestep: Tensor, global_cond: Tensor | None):
+    def _trace(self, x: Tensor, timestep: Tensor, global_cond: Tensor | None, matmul_convs: bool = False):
+        """A frozen trace of the U-Net (of its MatmulConv1d copy if `matmul_convs`), checked against the eager U-Net
+        on the call's inputs; None where tracing fails or disagrees."""
         inputs = (x, timestep) if global_cond is None else (x, timestep, global_cond)
         try:
+            net = with_matmul_convs(self.unet)[0] if matmul_convs else self.unet
             with warnings.catch_warnings():  # torch.jit's deprecation notices and the tracer's constant-shape notes
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                trace = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(self.unet.eval(), inputs,
+                trace = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(net.eval(), inputs,
                                                                                           check_trace=False)))
             gap = (trace(*inputs) - self.unet(*inputs)).abs().max().item()
         except Exception as err:  # noqa: BLE001 - any tracing failure falls back to the eager U-Net
