@@ -15,6 +15,7 @@ from lerobot_dfx.policies.fast_sampling import (
     MatmulConv1d,
     TracedUNet,
     conv1d_as_matmul,
+    fast_ddim_scheduler_class,
     mish,
     use_fast_mish,
     with_matmul_convs,
@@ -69,6 +70,27 @@ def test_small_and_large_batches_get_their_own_traces_and_lerobots_chunks(tiny_b
         torch.testing.assert_close(fast.sample(obs, noise), reference.sample(obs, noise), rtol=1e-5, atol=1e-5)
     assert sorted(key[-1] for key in fast._unet._traces) == [False, True]
     assert all(trace is not None for trace in fast._unet._traces.values())
+
+
+@pytest.mark.parametrize("clip", [True, False])
+def test_the_fast_ddim_step_equals_diffusers_to_the_bit(clip):
+    from diffusers.schedulers.scheduling_ddim import DDIMScheduler
+
+    kwargs = dict(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=clip, clip_sample_range=1.0)
+    fast, reference = fast_ddim_scheduler_class()(**kwargs), DDIMScheduler(**kwargs)
+    for scheduler in (fast, reference):
+        scheduler.set_timesteps(4)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(6, 8, 2, generator=g) * 2
+    for t in fast.timesteps:  # the last step's a_prev is final_alpha_cumprod
+        eps = torch.randn(6, 8, 2, generator=g)
+        got, want = fast.step(eps, t, x), reference.step(eps, t, x)
+        assert torch.equal(got.prev_sample, want.prev_sample)
+        assert torch.equal(got.pred_original_sample, want.pred_original_sample)
+        x = got.prev_sample
+    eta = fast.step(eps, fast.timesteps[0], x, eta=0.5, generator=torch.Generator().manual_seed(1)).prev_sample
+    torch.testing.assert_close(eta, reference.step(eps, fast.timesteps[0], x, eta=0.5,
+                                                   generator=torch.Generator().manual_seed(1)).prev_sample)
 
 
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])

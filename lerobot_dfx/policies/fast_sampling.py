@@ -25,11 +25,16 @@ arithmetic (scripts/bench_base_kernels.py):
   MATMUL_CONV_MAX_BATCH rows on the CPU is made from a copy of the U-Net whose Conv1d layers compute that way
   (`MatmulConv1d`, the same weights); larger batches (a learner batch's 128 a') keep oneDNN's kernel, which is as
   fast or faster there (scripts/bench_base_kernels.py).
+- **The DDIM step.** diffusers' DDIMScheduler.step recomputes its coefficients from alphas_cumprod with ~15 small
+  tensor ops at every step (~0.3 ms, ~6% of a collection call). `FastDDIMScheduler` keeps them per timestep and
+  applies the same ops in the same order to the sample (eta = 0, epsilon prediction: the sampling the frozen base
+  does), so its result is the same to the bit; any other setting goes to diffusers' own step.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import logging
 import warnings
 
@@ -147,3 +152,43 @@ class TracedUNet(nn.Module):
             logger.warning("the traced U-Net differs from the eager one by %.1e; sampling runs it eagerly", gap)
             return None
         return trace
+
+
+@functools.cache
+def fast_ddim_scheduler_class() -> type:
+    """FastDDIMScheduler, a subclass of diffusers' DDIMScheduler (made at first use: importing diffusers costs
+    seconds that commands which never load a base need not pay)."""
+    from diffusers.schedulers.scheduling_ddim import DDIMScheduler, DDIMSchedulerOutput
+
+    class FastDDIMScheduler(DDIMScheduler):
+        """DDIMScheduler whose deterministic step (eta = 0, epsilon prediction, no thresholding) reuses per-timestep
+        coefficients computed as diffusers computes them; every other case is diffusers' own step."""
+
+        def step(self, model_output: Tensor, timestep, sample: Tensor, eta: float = 0.0,
+                 use_clipped_model_output: bool = False, generator=None, variance_noise: Tensor | None = None,
+                 return_dict: bool = True):
+            cfg = self.config
+            if (eta != 0.0 or use_clipped_model_output or variance_noise is not None or not return_dict
+                    or cfg.thresholding or cfg.prediction_type != "epsilon" or self.num_inference_steps is None):
+                return super().step(model_output, timestep, sample, eta, use_clipped_model_output, generator,
+                                    variance_noise, return_dict)
+            sqrt_beta, sqrt_alpha, sqrt_alpha_prev, direction = self._coefficients(int(timestep))
+            x0 = (sample - sqrt_beta * model_output) / sqrt_alpha
+            if cfg.clip_sample:
+                x0 = x0.clamp(-cfg.clip_sample_range, cfg.clip_sample_range)
+            return DDIMSchedulerOutput(prev_sample=sqrt_alpha_prev * x0 + direction * model_output, pred_original_sample=x0)
+
+        def _coefficients(self, timestep: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+            """(sqrt(1 - a_t), sqrt(a_t), sqrt(a_prev), sqrt(1 - a_prev - sigma_t^2)) as diffusers' step makes them."""
+            cache = self.__dict__.setdefault("_step_coefficients", {})
+            key = (timestep, self.num_inference_steps)
+            if key not in cache:
+                prev = timestep - self.config.num_train_timesteps // self.num_inference_steps
+                alpha_prod_t = self.alphas_cumprod[timestep]
+                alpha_prod_t_prev = self.alphas_cumprod[prev] if prev >= 0 else self.final_alpha_cumprod
+                std_dev_t = 0.0 * self._get_variance(timestep, prev) ** 0.5  # eta = 0
+                cache[key] = ((1 - alpha_prod_t) ** 0.5, alpha_prod_t ** 0.5, alpha_prod_t_prev ** 0.5,
+                              (1 - alpha_prod_t_prev - std_dev_t**2) ** 0.5)
+            return cache[key]
+
+    return FastDDIMScheduler

@@ -26,7 +26,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
 from lerobot_dfx.errors import CheckpointError, ConfigError, FeatureMismatchError
-from lerobot_dfx.policies.fast_sampling import TracedUNet, use_fast_mish
+from lerobot_dfx.policies.fast_sampling import TracedUNet, fast_ddim_scheduler_class, use_fast_mish
 from lerobot_dfx.policies.lerobot_internals import check_model, conditional_sample, global_conditioning
 
 SUPPORTED_TYPES = ("diffusion", "dfx_flow")
@@ -138,7 +138,7 @@ class FrozenBase:
             use_fast_mish(self.model)
             self._unet = TracedUNet(self.model.unet)
         if self.config.type == "diffusion":
-            self.model.noise_scheduler = self._ddim_scheduler(self.config)
+            self.model.noise_scheduler = self._ddim_scheduler(self.config, fast=fast_sampling)
             self.config.noise_scheduler_type = "DDIM"
         if num_inference_steps is not None:
             check_inference_steps(num_inference_steps)
@@ -148,11 +148,11 @@ class FrozenBase:
         self._shapes = self.feature_shapes()  # for the per-call shape checks
 
     @staticmethod
-    def _ddim_scheduler(config):
+    def _ddim_scheduler(config, fast: bool = True):
         from diffusers.schedulers.scheduling_ddim import DDIMScheduler
 
         # Same training schedule as the checkpoint; DDIM's step() uses eta=0 unless told otherwise.
-        return DDIMScheduler(
+        return (fast_ddim_scheduler_class() if fast else DDIMScheduler)(
             num_train_timesteps=config.num_train_timesteps,
             beta_start=config.beta_start,
             beta_end=config.beta_end,
