@@ -108,9 +108,13 @@ class FinetuneConfig:
     # cluster, each cluster normalizing over its own agents only; 0: the whole fleet is one cluster. See
     # docs/distributed.md.
     cluster_size: int = 0
-    # CPU threads for torch (0: torch's default). The networks are small, so one thread is faster than two:
-    # intra-op parallelism costs more than it saves on kernels this size.
+    # CPU threads for torch (0: torch's default). The collection's and evaluation's base calls are small, so one
+    # thread is faster than two there: intra-op parallelism costs more than it saves on kernels this size.
     torch_threads: int = 1
+    # CPU threads for torch during the learner's updates (0: OMP_NUM_THREADS where it is set, as lerobot-dfx sweep
+    # and torchrun set it for parallel runs, else 2, or 1 on a one-core machine). The updates' batch-128 ensemble
+    # passes run ~1.5x faster on two threads on a 2-core machine (docs/benchmarks.md): one thread collects, two learn.
+    learner_threads: int = 0
     # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
     # --rerun.mode=spawn|connect|save (default off), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)
@@ -130,7 +134,8 @@ class FinetuneConfig:
         self._resolve_preset()
         for name in ("n_envs", "total_env_steps", "eval_every", "eval_episodes", "buffer_capacity"):
             at_least(self, name, 1)
-        for name in ("learning_starts", "seed", "checkpoint_every", "cluster_size", "torch_threads", "eval_n_envs"):
+        for name in ("learning_starts", "seed", "checkpoint_every", "cluster_size", "torch_threads", "learner_threads",
+                     "eval_n_envs"):
             at_least(self, name, 0)
         at_least(self, "num_inference_steps", 1, none_ok=True)
         require(self, "eval_modes", bool(self.eval_modes) and set(self.eval_modes) <= set(POLICY_MODES)

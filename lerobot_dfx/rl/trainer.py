@@ -30,6 +30,7 @@ from tqdm import tqdm
 from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.metrics import MetricsLog
 from lerobot_dfx.rl.tracking import run_trackers
+from lerobot_dfx.utils import learner_threads, torch_threads
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +87,7 @@ class Trainer:
                  progress: bool = True):
         self.cfg, self.ctx, self.out, self.ckpt_dir, self.resumed = cfg, ctx, out, ckpt_dir, resumed
         self.world, self.main, self.progress = ctx.world_size, ctx.is_main, progress
+        self.learner_threads = learner_threads(cfg.learner_threads)  # one thread collects, these learn (on the CPU)
         self.shard_seed = cfg.seed + 1000 * ctx.rank  # each shard's own envs, candidate noises and replay sampling
         self._load_inputs()
         if replace and self.main:
@@ -236,13 +238,14 @@ class Trainer:
         if steps == 0:
             return
         sample = lambda: sample_batch(self.buffer, self.offline, algo_cfg, self.generator)  # noqa: E731
-        if hasattr(self.agent, "train_round"):
-            loop.last = self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps)
-        else:
-            for _ in range(steps):
-                loop.last = self.agent.update(sample(), self.base, self.generator)
-        for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at the agent's pace
-            loop.last.update(self.explorer.update(self.generator))
+        with torch_threads(self.learner_threads):
+            if hasattr(self.agent, "train_round"):
+                loop.last = self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps)
+            else:
+                for _ in range(steps):
+                    loop.last = self.agent.update(sample(), self.base, self.generator)
+            for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at its pace
+                loop.last.update(self.explorer.update(self.generator))
         loop.updates += steps
         loop.owed_updates -= steps
 
