@@ -14,6 +14,7 @@ eval_n_envs: 0  # one env per episode (100): the episodes share every base call
 num_inference_steps: 4
 seed: 0
 torch_threads: 1
+learner_threads: 1  # 0: two threads on a 2-core machine for the updates (1.5x faster rounds, another curve)
 algorithm:
   type: dsrl
   hidden: 128
