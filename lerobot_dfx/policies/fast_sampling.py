@@ -20,8 +20,8 @@ arithmetic (scripts/bench_base_kernels.py):
   CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms eager at B = 128, one thread), and its
   compile time (~35 s) would dominate a short run.
 - **Convolutions at small batches.** The collection's base calls (the fleet's 4 x 3 candidates plus the refreshed
-  rows' a', B = 20) spend most of a U-Net call in oneDNN's convolution, ~170 us for a [20, 64, 4] input where the
-  same arithmetic as one matmul over im2col columns takes ~100 us. A trace for batches of at most
+  rows' a', B = 20) spend most of a U-Net call in oneDNN's convolution, ~270 us for a [20, 64, 4] input (kernel 5)
+  where the same arithmetic as one matmul over im2col columns takes ~200 us. A trace for batches of at most
   MATMUL_CONV_MAX_BATCH rows on the CPU is made from a copy of the U-Net whose Conv1d layers compute that way
   (`MatmulConv1d`, the same weights); larger batches (a learner batch's 128 a') keep oneDNN's kernel, which is as
   fast or faster there (scripts/bench_base_kernels.py).
@@ -45,7 +45,7 @@ from torch import Tensor, nn
 logger = logging.getLogger(__name__)
 SOFTPLUS_THRESHOLD = 20.0
 TRACE_AFTER = 256  # eager U-Net calls before the trace (0.3 s to make, ~1.5 ms saved per call)
-MATMUL_CONV_MAX_BATCH = 48  # rows: up to here a trace runs the convolutions as matmuls (on the CPU; even at 64)
+MATMUL_CONV_MAX_BATCH = 48  # rows: up to here a CPU trace runs its convolutions as matmuls (oneDNN even from 64)
 TRACE_TOLERANCE = 1e-4  # largest |trace - eager| accepted on the first call's inputs (outputs are O(1) noise)
 
 

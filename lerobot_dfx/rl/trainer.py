@@ -87,7 +87,7 @@ class Trainer:
                  progress: bool = True):
         self.cfg, self.ctx, self.out, self.ckpt_dir, self.resumed = cfg, ctx, out, ckpt_dir, resumed
         self.world, self.main, self.progress = ctx.world_size, ctx.is_main, progress
-        self.learner_threads = learner_threads(cfg.learner_threads)  # one thread collects, these learn (on the CPU)
+        self.learner_threads = learner_threads(cfg.learner_threads)  # the updates' CPU threads (collection: torch_threads)
         self.shard_seed = cfg.seed + 1000 * ctx.rank  # each shard's own envs, candidate noises and replay sampling
         self._load_inputs()
         if replace and self.main:
