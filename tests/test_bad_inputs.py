@@ -111,6 +111,7 @@ FINETUNE_CONFIG_CASES = [
     ("preset_and_other_exploration", ["--preset=maxq", "--exploration.alpha=0.3"],
      ["--preset=maxq and --exploration .* name different methods: pass --exploration.type=maxq"]),
     ("bad_eval_modes", ["--eval_modes=[greedy]"], ["^--eval_modes=\\['greedy'\\]: must be a non-empty list of distinct"]),
+    ("negative_learner_threads", ["--learner_threads=-1"], [r"^--learner_threads=-1: must be an integer >= 0$"]),
     ("push_to_hub_without_repo_id", ["--push_to_hub=true"], ["--push_to_hub=true needs --repo_id=<user or org>/<name>"]),
     ("bad_rerun_mode", ["--rerun.mode=bogus"], ["rerun.mode must be one of off, spawn, connect, save", "'bogus'"]),
 ]
