@@ -41,8 +41,12 @@ def learner_threads(requested: int) -> int:
 
 @contextlib.contextmanager
 def torch_threads(n: int):
-    """torch.set_num_threads(n) inside the block, the previous count restored after (switching costs ~10 us)."""
+    """torch.set_num_threads(n) inside the block, the previous count restored after (switching costs ~10 us; with
+    the count already n, as by default in every update round, nothing is set)."""
     before = torch.get_num_threads()
+    if n == before:
+        yield
+        return
     torch.set_num_threads(n)
     try:
         yield
