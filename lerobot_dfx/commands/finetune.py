@@ -112,9 +112,9 @@ class FinetuneConfig:
     # thread is faster than two there: intra-op parallelism costs more than it saves on kernels this size.
     torch_threads: int = 1
     # CPU threads for torch during the learner's updates (0: OMP_NUM_THREADS where it is set, as lerobot-dfx sweep
-    # and torchrun set it for parallel runs, else 2, or 1 on a one-core machine). The updates' batch-128 ensemble
-    # passes run ~1.5x faster on two threads on a 2-core machine (docs/benchmarks.md), but the float rounding, and
-    # so the curve, differs from one thread's, on which the defaults were measured: one thread by default.
+    # and torchrun set it for parallel runs, else 2, or 1 on a one-core machine). Two threads took the main job's
+    # loop from 214 to 198 s on a 2-core machine (README, "The learner"), but the float rounding, and so the curve,
+    # differs from one thread's, on which the defaults were measured: one thread by default.
     learner_threads: int = 1
     # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
     # --rerun.mode=spawn|connect|save (default off), see docs/rerun.md.
