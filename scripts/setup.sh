@@ -31,6 +31,9 @@ if [ -z "$PY" ]; then
 fi
 
 # uv installs exactly what uv.lock pins (robosuite without mink, see pyproject's override-dependencies).
+# --compile-bytecode: uv writes no .pyc by default, and where PYTHONDONTWRITEBYTECODE is set (as on our machines)
+# no process writes them either, so every process compiled LeRobot's, diffusers' and robosuite's modules at import
+# (their import: 31 s -> 14 s with the .pyc, docs/benchmarks.md). Once per install (~70 s), ~2 s on a re-run.
 "$PY" -m pip install -q --disable-pip-version-check "uv>=0.5" 2>/dev/null || "$PY" -m pip install -q "uv>=0.5"
-UV_PYTHON_DOWNLOADS=never "$PY" -m uv sync --frozen --extra test --extra tracking --python "$PY"
+UV_PYTHON_DOWNLOADS=never "$PY" -m uv sync --frozen --extra test --extra tracking --python "$PY" --compile-bytecode
 echo "setup: done; the environment is .venv (activate with: source .venv/bin/activate)"
