@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 
-from lerobot_dfx.envs import make_vector_env
+from lerobot_dfx.envs import make_env, make_vector_env
 from lerobot_dfx.rl.rollout import episode_quota, run_episodes
 
 
@@ -32,3 +33,30 @@ def test_envs_past_their_quota_plan_no_chunks():
     assert policy.batch_sizes[0] == 3  # envs 3 and 4 have no episode to run
     assert max(policy.batch_sizes) == 3
     venv.close()
+
+
+class CountSteps(gym.Wrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        self.steps = 0
+
+    def step(self, action):
+        self.steps += 1
+        return super().step(action)
+
+
+def counted_venv(n: int) -> gym.vector.SyncVectorEnv:
+    return gym.vector.SyncVectorEnv([lambda: CountSteps(make_env("two_route", max_episode_steps=12)) for _ in range(n)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def test_envs_past_their_quota_are_held_and_the_episodes_are_those_of_stepping_them():
+    keys = ("observation.state", "observation.environment_state")
+    held, stepped = counted_venv(4), counted_venv(4)
+    ours = run_episodes(RecordingPolicy(), held, 6, seed=3, obs_keys=keys)
+    # A vector wrapper cannot hold its envs: every env is stepped to the end, past its quota with zero actions.
+    theirs = run_episodes(RecordingPolicy(), gym.vector.VectorWrapper(stepped), 6, seed=3, obs_keys=keys)
+    assert ours == theirs
+    counts = [env.steps for env in held.envs]
+    assert sum(counts) == sum(r.length for r in ours)  # no step beyond the counted episodes
+    assert all(env.steps == max(counts) for env in stepped.envs) and sum(counts) < 4 * max(counts)

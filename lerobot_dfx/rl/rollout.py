@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from lerobot_dfx.devices import randn
+from lerobot_dfx.envs.step_some import can_step_some, step_some
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.utils import wilson_interval
 
@@ -87,6 +88,7 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
     returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
     results: list[EpisodeResult] = []
     idle = np.zeros(venv.single_action_space.shape, dtype=np.float32)  # what an env past its quota is stepped with
+    can_hold = can_step_some(venv)
     while (finished < quota).any():
         need = [i for i in range(n) if not queues[i] and finished[i] < quota[i]]  # no chunks for envs past quota
         if need:
@@ -95,9 +97,13 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
             for j, i in enumerate(need):
                 queues[i] = list(chunks[j])
         actions = np.stack([queues[i].pop(0) if queues[i] else idle for i in range(n)]).astype(np.float32)
-        obs, reward, terminated, truncated, info = venv.step(actions)
+        active = finished < quota
+        # Envs past their quota are held, not stepped, where the vector env can hold them (a wrapped one, e.g. the
+        # video recorder, steps them with `idle`): their episodes are never counted either way.
+        obs, reward, terminated, truncated, info = (step_some(venv, actions, active) if can_hold
+                                                    else venv.step(actions))
         returns += reward
-        lengths += 1
+        lengths[active] += 1
         ended = terminated | truncated
         for i in np.flatnonzero(ended):
             if finished[i] < quota[i]:
