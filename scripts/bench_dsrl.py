@@ -74,23 +74,28 @@ def main():
     print(f"per-decision collection compute, fleet of {args.n_envs}: vanilla {per_decision['vanilla'] * 1e3:.1f} ms, "
           f"dfexpense {per_decision['dfexpense'] * 1e3:.1f} ms -> ratio {ratio:.2f}x (aim <= 1.25x)")
 
-    # 1b. the cost of fleet normalization over all N x M candidates when the agents are out of step (time limits
-    # that end episodes mid-chunk): every agent scores its candidates whenever any decides ('fleet') vs only the
-    # deciding agents ('agent', isolated), over the same env steps.
+    # 1b. the cost of fleet normalization over all N x M candidates when episodes end mid-chunk (time limits of
+    # 5-8 steps): out of step, every agent scores its candidates whenever any decides ('fleet') vs only the deciding
+    # agents ('agent', isolated); in step (finetune's default), the ended agents wait and the fleet decides
+    # together, over the same env steps (the env steps count the fleet's slots, held ones included).
     rates = {}
-    for preset in ("dfexpense_isolated", "dfexpense"):
+    for name, preset, in_step in (("dfexpense_isolated", "dfexpense_isolated", False),
+                                  ("dfexpense", "dfexpense", False), ("dfexpense in step", "dfexpense", True)):
         limits = [5 + (i % 4) for i in range(args.n_envs)]
         venv = gym.vector.SyncVectorEnv([lambda t=t: make_env("two_route", max_episode_steps=t) for t in limits],
                                         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-        collector = FleetCollector(venv, base, agent, make_exploration(preset), seed=0)
+        collector = FleetCollector(venv, base, agent, make_exploration(preset), seed=0, in_step=in_step)
         collector.reset()
         steps = 20 * args.repeats
-        rates[preset] = args.n_envs / time_it(collector.step, steps)
-        mean_set = collector.stats.snapshot()["norm_set_mean"]
-        print(f"  {preset}: {rates[preset]:.0f} env steps/s, mean normalization set {mean_set:.1f} candidates")
+        rates[name] = args.n_envs / time_it(collector.step, steps)
+        stats = collector.stats.snapshot()
+        print(f"  {name}: {rates[name]:.0f} env steps/s, mean normalization set {stats['norm_set_mean']:.1f} "
+              f"candidates, {stats['decisions'] / stats['env_steps']:.2f} decisions per env step, "
+              f"held {stats['held_fraction']:.0%}")
         venv.close()
     print(f"collection env steps/s with out-of-step agents, fleet-wide N x M scoring vs deciding agents only: "
-          f"{rates['dfexpense'] / rates['dfexpense_isolated']:.2f}x")
+          f"{rates['dfexpense'] / rates['dfexpense_isolated']:.2f}x; in step vs fleet-wide out of step: "
+          f"{rates['dfexpense in step'] / rates['dfexpense']:.2f}x")
 
     # 2. gradient steps: batched ensemble vs a Python loop over the same heads
     b = cfg.batch_size

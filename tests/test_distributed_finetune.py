@@ -82,6 +82,7 @@ def check_finished_fleet_run(out: Path, steps: list[int]) -> dict:
     assert summary["world_size"] == 2 and summary["env_steps"] == steps[-1] and summary["updates"] > 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == steps  # the whole fleet's env steps (2 shards x 4 agents)
+    assert rows[-1]["norm_set_mean"] == 2 * 4 * 3  # in step, every decision normalizes the 2 x 4 agents' M = 3
     assert json.loads((out / "run_config.json").read_text())["world_size"] == 2
     for rank in (0, 1):  # each shard checkpoints its own buffer; rank 0 alone writes the policy
         assert (out / "shards" / f"rank{rank}" / "checkpoints" / "latest.json").is_file()

@@ -85,3 +85,35 @@ def test_non_deciding_agents_keep_their_chunks(tiny_base):
             assert (collector.env_chunk[others] == chunks[others]).all()  # scored for the statistics only
             return
     pytest.fail("no decision of part of the fleet in 60 steps")
+
+
+def in_step_collector(base, method: str = "dfexpense", seed: int = 0):
+    collector = desynchronized_collector(base, method, seed)
+    collector.in_step = True
+    return collector
+
+
+def test_a_fleet_in_step_decides_together_after_mid_chunk_episode_ends(tiny_base):
+    collector = in_step_collector(tiny_base)
+    seen, decisions = record(collector)
+    n, m, chunk = len(LIMITS), collector.spec.m, tiny_base.n_action_steps
+    executed = []
+    for _ in range(60):
+        rows = collector.step()
+        if rows is not None:
+            executed += rows["executed"].tolist()
+    assert decisions and all(len(d) == n for d in decisions)  # every decision is the whole fleet's
+    assert all(q.shape[:2] == (n, m) for _, q, _ in seen)
+    assert collector.stats.snapshot()["norm_set_mean"] == n * m
+    assert min(executed) < chunk  # episodes did end mid-chunk ...
+    held = collector.stats.held_steps
+    assert held > 0 and collector.stats.snapshot()["held_fraction"] == held / collector.stats.env_steps  # ... and waited
+    assert sum(executed) <= collector.stats.env_steps - held  # rows only hold steps that were taken
+
+
+def test_in_step_needs_a_vector_env_that_can_hold(tiny_base):
+    venv = gym.vector.SyncVectorEnv([lambda: make_env("two_route")])  # next-step autoreset: cannot hold
+    dims = agent_dims(tiny_base)
+    agent = DSRLNAAgent(dims["obs_dim"], tiny_base.noise_shape, dims["chunk_dim"], DSRLConfig(hidden=16, layers=1))
+    with pytest.raises(TypeError, match="in step"):
+        FleetCollector(venv, tiny_base, agent, make_exploration("dfexpense"), in_step=True)

@@ -6,6 +6,7 @@ task: two_route
 exploration:
   type: dfexpense
 n_envs: 4
+fleet_in_step: true  # an agent whose episode ended mid-chunk waits: the fleet decides together
 total_env_steps: 24000
 learning_starts: 256
 eval_every: 4000
@@ -35,4 +36,4 @@ algorithm:
   distill_source: collected  # Q^W distilled on the decisions' candidates (w, pi_dp(s, w)): no base call of its own
   pairs_per_row: 0
   td_bootstrap: refreshed  # a' kept per replay row, refresh_rows remade in each collection base call
-  refresh_rows: 8
+  refresh_rows: 22  # per base call: one per fleet decision in step (docs/results/builtin_in_step/)

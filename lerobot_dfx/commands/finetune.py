@@ -104,6 +104,12 @@ class FinetuneConfig:
     resume: bool = False
     # Torch device of the base and the agent.
     device: str = "cpu"
+    # Keep the fleet in step: an agent whose episode ended mid-chunk starts its next episode and waits, not stepped,
+    # until the other agents' chunks end, so the whole fleet decides together (the DSRL reference's chunk-level
+    # vector env): one base call per fleet decision and fleet normalization over all N x M candidates. false: each
+    # agent decides when its own chunk ends (lerobot_dfx/rl/collector.py). The env steps count the fleet's slots,
+    # held ones included (held_fraction in the metrics).
+    fleet_in_step: bool = True
     # Under torchrun (a distributed fleet, one shard of n_envs agents per process): processes per fleet-normalization
     # cluster, each cluster normalizing over its own agents only; 0: the whole fleet is one cluster. See
     # docs/distributed.md.

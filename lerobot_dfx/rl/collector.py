@@ -6,13 +6,23 @@ step decide together: their candidate noises go through the frozen base in one b
 chunks through the critic ensemble in one call; the exploration's scorer (`lerobot_dfx.exploration.scorers`)
 turns them into e, and each deciding agent executes its choice.
 
-Fleet normalization over all N x M candidates, as the paper's: an episode end mid-chunk moves an agent out of step
-with the others, so the agents deciding at one env step are often only a few. With normalization 'fleet', whenever
-any agent of the fleet decides, *every* agent proposes and scores its M candidates at its current state (the
-non-deciding ones mid-chunk, their candidates used for the statistics only), so v and d are standardized over all
-N x M candidates at every decision. Under torchrun the shards first add up their deciding agents (one all-reduce
-of one number per env step), and all of them score when any does. The cost (a base call over N x M instead of
-N' x M at each decision) is measured in scripts/bench_dsrl.py. 'agent' and 'none' score the deciding agents only.
+In step or not (`in_step`). Kept in step (the default of `lerobot-dfx finetune`, `--fleet_in_step`), an agent whose
+episode ended mid-chunk starts its next episode and waits there, not stepped, until the other agents' chunks end;
+then the whole fleet decides together, as in the DSRL reference, whose vector env steps whole chunks. One base call
+then serves N x M candidates at every decision (its cost is per decision, not per agent), and fleet normalization
+is over all N x M candidates because every agent decides. The fleet's env steps count its slots, N per step, held
+ones included (`held_fraction` in the metrics: what the budget spent waiting, a few percent).
+
+Out of step (`in_step=False`), each agent decides as soon as its chunk ended, and the agents deciding at one env
+step are often only a few. With normalization 'fleet', whenever any agent decides, *every* agent then proposes and
+scores its M candidates at its current state (the non-deciding ones mid-chunk, their candidates used for the
+statistics only), so v and d are still standardized over all N x M candidates. 'agent' and 'none' score the
+deciding agents only. The cost (a base call over N x M instead of N' x M at each decision) is measured in
+scripts/bench_dsrl.py.
+
+Under torchrun the shards of a normalization cluster first add up their agents still mid-chunk (in step) or their
+deciding agents (out of step): one all-reduce of one number per env step, so that they all decide, or all score,
+at the same env step.
 
 Every finished decision becomes one replay row (see `ReplayBuffer`). Terminal and truncated are kept apart: the
 critic bootstraps through a time limit, not through a terminal. At an episode end the next observation is the
@@ -28,6 +38,7 @@ import torch
 from torch import Tensor
 
 from lerobot_dfx.agents.distillation import collection_call
+from lerobot_dfx.envs.step_some import can_step_some, step_some
 from lerobot_dfx.exploration.config import ExplorationConfig
 from lerobot_dfx.exploration.scorers import make_scorer
 from lerobot_dfx.exploration.scoring import select_candidates
@@ -59,6 +70,7 @@ class CollectorStats:
     env_faults: int = 0  # episodes ended by an env fault (raised or non-finite step), see envs/faults.py
     norm_candidates: int = 0  # candidates in the normalization sets of every decision, summed (the fleet's)
     norm_sets: int = 0  # decisions (normalization sets)
+    held_steps: int = 0  # agent slots spent waiting for the fleet (in step: after an episode ended mid-chunk)
     returns: list = field(default_factory=list)
 
     def snapshot(self) -> dict:
@@ -69,13 +81,18 @@ class CollectorStats:
             "chosen_index_mean": self.chosen_index_sum / max(1, self.decisions),
             "env_faults": self.env_faults,
             "norm_set_mean": self.norm_candidates / max(1, self.norm_sets),  # N x M with fleet normalization
+            "held_fraction": self.held_steps / max(1, self.env_steps),
         }
 
 
 class FleetCollector:
     def __init__(self, venv, base: FrozenBase, agent, exploration: ExplorationConfig, seed: int = 0, explorer=None,
-                 ctx=None):
+                 ctx=None, in_step: bool = False):
         self.venv, self.base, self.agent, self.cfg = venv, base, agent, exploration
+        if in_step and not can_step_some(venv):
+            raise TypeError(f"a fleet in step holds agents, which a {type(venv).__name__} cannot: pass a gymnasium "
+                            "Sync/AsyncVectorEnv with same-step autoreset, or in_step=False")
+        self.in_step = in_step  # an agent whose episode ended mid-chunk waits for the fleet (module docstring)
         # A baseline's models scoring the candidates instead of the ensemble (see lerobot_dfx.exploration.explorers), or None.
         self.explorer = explorer
         # What scores the candidates (None: vanilla, nothing to score). ctx: a shard of a distributed fleet
@@ -195,34 +212,47 @@ class FleetCollector:
             self.on_decision(decision)
         return decision
 
-    def _anyone_decides(self, local: int) -> bool:
-        """Whether any agent of the fleet (every shard of this rank's cluster) decides at this env step."""
+    def _cluster_sum(self, local: int) -> int:
+        """A count summed over every shard of this rank's cluster (the fleet); the count itself in one process."""
         if self.ctx is None:
-            return local > 0
+            return local
         total = self.ctx.all_reduce_sum(torch.tensor([float(local)], dtype=torch.float64, device=self.ctx.device),
                                         group=self.ctx.cluster_group)
-        return total.item() > 0
+        return int(total.item())
+
+    def _decide_due(self, chunk_len: int) -> np.ndarray:
+        """Decide for the agents due at this env step; returns the agents that step (the others are held)."""
+        need = np.flatnonzero(self.step_in_chunk >= chunk_len)
+        if self.in_step:  # the fleet decides together once no agent of it is mid-chunk; until then the ended wait
+            if self._cluster_sum(self.n - len(need)) == 0:
+                self.decide(np.arange(self.n))
+            return self.step_in_chunk < chunk_len
+        if self.fleet_wide:  # every agent's candidates enter the statistics whenever any agent decides
+            if self._cluster_sum(len(need)) > 0:
+                self.decide(need, scored=np.arange(self.n))
+        elif len(need):
+            self.decide(need)
+        return np.ones(self.n, dtype=bool)
 
     # ---- one env step of the whole fleet ------------------------------------------------------------------------
     def step(self) -> dict[str, Tensor] | None:
         """Advance every agent by one env step; returns the replay rows of the decisions that finished (or None)."""
         chunk_len = self.base.n_action_steps
-        need = np.flatnonzero(self.step_in_chunk >= chunk_len)
-        if self.fleet_wide:  # every agent's candidates enter the statistics whenever any agent decides
-            if self._anyone_decides(len(need)):
-                self.decide(need, scored=np.arange(self.n))
-        elif len(need):
-            self.decide(need)
-        actions = self.env_chunk[np.arange(self.n), self.step_in_chunk]
-        obs, reward, terminated, truncated, info = self.venv.step(actions)
+        active = self._decide_due(chunk_len)
+        actions = self.env_chunk[np.arange(self.n), np.minimum(self.step_in_chunk, chunk_len - 1)]
+        if active.any():
+            obs, reward, terminated, truncated, info = step_some(self.venv, actions, active)
+        else:  # a shard whose agents all wait for the other shards' chunks
+            obs, reward, terminated, truncated, info = self.obs, np.zeros(self.n), *np.zeros((2, self.n), bool), {}
         self.reward_acc += reward
         self.episode_return += reward
-        self.step_in_chunk += 1
+        self.step_in_chunk[active] += 1
         self.stats.env_steps += self.n
+        self.stats.held_steps += int(self.n - active.sum())
         if self.on_step is not None:  # before the episode returns of ended agents are reset
             self.on_step(actions, obs, reward, terminated, truncated, info)
         ended = terminated | truncated
-        finished = np.flatnonzero(ended | (self.step_in_chunk >= chunk_len))
+        finished = np.flatnonzero(active & (ended | (self.step_in_chunk >= chunk_len)))
 
         rows = None
         if len(finished):
@@ -260,5 +290,5 @@ class FleetCollector:
         if self.explorer is not None and ended.any():
             self.explorer.end_episodes(np.flatnonzero(ended))
         self.obs = obs
-        self.history.push(obs, episode_start=ended)
+        self.history.push(obs, episode_start=ended | ~active)  # a held agent's history stays its episode's first obs
         return rows

@@ -4,8 +4,10 @@ and checkpoints when due.
 
     repeat until total_env_steps:
         every eval_every env steps: evaluate the finetuned policy with exploration off; checkpoint when due
-        collect_step: every agent whose chunk ended decides (M candidates, p BC-SR, scored, fleet-normalized,
-            argmax); the fleet steps once; finished decisions go to the replay buffer (ResFiT: n-step rows)
+        collect_step: once every agent's chunk ended, the fleet decides together (M candidates, p BC-SR each,
+            scored, fleet-normalized, argmax; an agent whose episode ended mid-chunk waits for it, not stepped;
+            --fleet_in_step=false: each agent decides when its own chunk ends); the fleet steps once; finished
+            decisions go to the replay buffer (ResFiT: n-step rows)
         train: per finished fleet decision round, `gradient_steps` updates of the agent (and of a baseline's models)
 
 Exploration is used for collection only; evaluation runs the finetuned policy plain. A distributed fleet runs one
@@ -137,7 +139,7 @@ class Trainer:
 
             share_learner_(self.agent, self.ctx)
         self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
-                                        explorer=self.explorer, ctx=self.ctx)
+                                        explorer=self.explorer, ctx=self.ctx, in_step=cfg.fleet_in_step)
         self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
         if self.buffer.next_chunks:  # td_bootstrap='refreshed': the rows' a' ride on the collection's base calls
             from lerobot_dfx.agents.bootstrap import NextChunkRefresher
