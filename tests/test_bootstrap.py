@@ -145,7 +145,7 @@ def test_the_default_learner_calls_no_base_in_a_round(tiny_base):
     Q^W and the actor without calling the base."""
     agent = tiny_agent(tiny_base)
     assert (agent.cfg.td_bootstrap, agent.cfg.distill_source, agent.pairs_per_row) == ("refreshed", "collected", 0)
-    assert agent.refresh_rows == 8 and agent.row_pairs(3) == 3
+    assert agent.refresh_rows == 22 and agent.row_pairs(3) == 3
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     batch["next_chunk"] = torch.rand(16, agent_dims(tiny_base)["chunk_dim"]) * 2 - 1
     nets = (agent.q_action, agent.q_noise, agent.actor)

@@ -133,8 +133,10 @@ class DSRLConfig(AlgorithmConfig):
     # built-in task and Lift, seed 0).
     td_bootstrap: str = "refreshed"
     # Replay rows whose a' is remade per collection base call under td_bootstrap='refreshed' (rows without one first,
-    # then the oldest).
-    refresh_rows: int = 8
+    # then the oldest). 22 with the fleet in step (one call per fleet decision, 4 rows each on the main job) remakes
+    # as many a' per row as 8 did out of step (1.45 rows per call): the main job's final IQM 0.98 against 0.92 with
+    # 8, docs/results/builtin_in_step/.
+    refresh_rows: int = 22
     # The entropy bonus in the TD target (SAC's soft value, the paper's): y = r + gamma [min Q - alpha_ent log pi].
     # False (the default): y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's
     # `backup_entropy`). With a positive entropy every non-terminal decision earns alpha_ent H, so where success
