@@ -40,8 +40,9 @@ class LoopEnsemble(nn.Module):
         super().__init__()
         self.heads = nn.ModuleList([ensemble.head(k) for k in range(ensemble.k)])
 
-    def forward(self, x):
-        return torch.cat([h(x) for h in self.heads], dim=-1)
+    def forward(self, x, heads=None):  # heads: the ensemble's signature (the TD target computes its pair alone)
+        chosen = self.heads if heads is None else [self.heads[int(k)] for k in heads]
+        return torch.cat([h(x) for h in chosen], dim=-1)
 
 
 def main():

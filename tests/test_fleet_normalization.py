@@ -97,9 +97,13 @@ def test_a_fleet_in_step_decides_together_after_mid_chunk_episode_ends(tiny_base
     collector = in_step_collector(tiny_base)
     seen, decisions = record(collector)
     n, m, chunk = len(LIMITS), collector.spec.m, tiny_base.n_action_steps
-    executed = []
+    executed, shown = [], []
+    collector.on_step = lambda actions, *_: shown.append(actions)  # what a Rerun stream is given
     for _ in range(60):
+        held_now, decided = collector.step_in_chunk >= chunk, len(decisions)
         rows = collector.step()
+        held_now &= len(decisions) == decided  # held: their chunk had ended and no fleet decision came
+        assert np.isnan(shown[-1][held_now]).all() and not np.isnan(shown[-1][~held_now]).any()
         if rows is not None:
             executed += rows["executed"].tolist()
     assert decisions and all(len(d) == n for d in decisions)  # every decision is the whole fleet's

@@ -250,7 +250,8 @@ class FleetCollector:
         self.stats.env_steps += self.n
         self.stats.held_steps += int(self.n - active.sum())
         if self.on_step is not None:  # before the episode returns of ended agents are reset
-            self.on_step(actions, obs, reward, terminated, truncated, info)
+            taken = actions if active.all() else np.where(active[:, None], actions, np.nan)  # held: no action
+            self.on_step(taken, obs, reward, terminated, truncated, info)
         ended = terminated | truncated
         finished = np.flatnonzero(active & (ended | (self.step_in_chunk >= chunk_len)))
 
