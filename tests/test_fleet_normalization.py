@@ -19,14 +19,14 @@ from lerobot_dfx.rl.collector import FleetCollector
 LIMITS = (5, 6, 7, 9)
 
 
-def desynchronized_collector(base, method: str, seed: int = 0):
+def desynchronized_collector(base, method: str, seed: int = 0, in_step: bool = False):
     venv = gym.vector.SyncVectorEnv([lambda t=t: make_env("two_route", max_episode_steps=t) for t in LIMITS],
                                     autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     dims = agent_dims(base)
     torch.manual_seed(seed)
     agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"],
                         DSRLConfig(hidden=16, layers=1, ensemble_size=3))
-    collector = FleetCollector(venv, base, agent, make_exploration(method), seed=seed)
+    collector = FleetCollector(venv, base, agent, make_exploration(method), seed=seed, in_step=in_step)
     collector.reset()
     return collector
 
@@ -87,14 +87,8 @@ def test_non_deciding_agents_keep_their_chunks(tiny_base):
     pytest.fail("no decision of part of the fleet in 60 steps")
 
 
-def in_step_collector(base, method: str = "dfexpense", seed: int = 0):
-    collector = desynchronized_collector(base, method, seed)
-    collector.in_step = True
-    return collector
-
-
 def test_a_fleet_in_step_decides_together_after_mid_chunk_episode_ends(tiny_base):
-    collector = in_step_collector(tiny_base)
+    collector = desynchronized_collector(tiny_base, "dfexpense", in_step=True)
     seen, decisions = record(collector)
     n, m, chunk = len(LIMITS), collector.spec.m, tiny_base.n_action_steps
     executed, shown = [], []

@@ -108,6 +108,7 @@ class FleetCollector:
         self.keeps_candidates = getattr(agent, "keeps_candidate_pairs", False)
         self.row_pairs = agent.row_pairs(self.spec.m) if hasattr(agent, "row_pairs") else self.pairs_per_row
         self.n = venv.num_envs
+        self.everyone = np.ones(self.n, dtype=bool)  # out of step every agent steps at every env step
         self.generator = torch.Generator().manual_seed(seed)
         self.seed = seed
         self.history = ObservationHistory(base.n_obs_steps, keys=tuple(base.observation_keys))
@@ -232,7 +233,7 @@ class FleetCollector:
                 self.decide(need, scored=np.arange(self.n))
         elif len(need):
             self.decide(need)
-        return np.ones(self.n, dtype=bool)
+        return self.everyone
 
     # ---- one env step of the whole fleet ------------------------------------------------------------------------
     def step(self) -> dict[str, Tensor] | None:
@@ -240,10 +241,8 @@ class FleetCollector:
         chunk_len = self.base.n_action_steps
         active = self._decide_due(chunk_len)
         actions = self.env_chunk[np.arange(self.n), np.minimum(self.step_in_chunk, chunk_len - 1)]
-        if active.any():
-            obs, reward, terminated, truncated, info = step_some(self.venv, actions, active)
-        else:  # a shard whose agents all wait for the other shards' chunks
-            obs, reward, terminated, truncated, info = self.obs, np.zeros(self.n), *np.zeros((2, self.n), bool), {}
+        # A shard whose agents all wait for the other shards' chunks steps none: its observations stay as they are.
+        obs, reward, terminated, truncated, info = step_some(self.venv, actions, active)
         self.reward_acc += reward
         self.episode_return += reward
         self.step_in_chunk[active] += 1
