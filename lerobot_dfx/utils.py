@@ -6,9 +6,17 @@ import contextlib
 import math
 import os
 import random
+import zlib
 
 import numpy as np
 import torch
+
+
+def stream_seed(seed: int, stream: str) -> int:
+    """The seed of a run's named random stream (e.g. "distill_pairs", "explorer"): a function of the run's seed and
+    the stream's name only, so a stream draws the same numbers whatever else the run does (common random numbers
+    across exploration methods), and no two streams or seeds share one (seed + 1 of one run is not another's)."""
+    return int(np.random.SeedSequence([seed, zlib.crc32(stream.encode())]).generate_state(1, np.uint64)[0] >> 1)
 
 
 def seed_everything(seed: int) -> None:

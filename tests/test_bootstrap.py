@@ -141,11 +141,11 @@ def test_a_refreshed_finetune_learns_from_ready_rows_and_logs_the_age(tmp_path, 
 
 
 def test_the_default_learner_calls_no_base_in_a_round(tiny_base):
-    """DSRLConfig's defaults: the kept a' (refreshed) and the candidates' pairs (collected): a round trains Q^A,
-    Q^W and the actor without calling the base."""
+    """DSRLConfig's defaults: the kept a' (refreshed) and the stored N(0, I) pairs: a round trains Q^A, Q^W and
+    the actor without calling the base."""
     agent = tiny_agent(tiny_base)
-    assert (agent.cfg.td_bootstrap, agent.cfg.distill_source, agent.pairs_per_row) == ("refreshed", "collected", 0)
-    assert agent.refresh_rows == 22 and agent.row_pairs(3) == 3
+    assert (agent.cfg.td_bootstrap, agent.cfg.distill_source, agent.pairs_per_row) == ("refreshed", "stored", 4)
+    assert agent.refresh_rows == 22 and agent.row_pairs(3) == agent.row_pairs(1) == 4
     batch = synthetic_batch(tiny_base, pairs_from=agent)
     batch["next_chunk"] = torch.rand(16, agent_dims(tiny_base)["chunk_dim"]) * 2 - 1
     nets = (agent.q_action, agent.q_noise, agent.actor)

@@ -38,7 +38,9 @@ def fleet(kwargs_per_agent):
 
 def make_collector(base, venv, preset=dict(m=3, p=1, alpha=0.5), seed=0):
     dims = agent_dims(base)
-    agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], DSRLConfig(hidden=16, layers=2, ensemble_size=4))
+    # The candidates' pairs only (the earlier default), so that a decision's base call holds its candidates alone.
+    cfg = DSRLConfig(hidden=16, layers=2, ensemble_size=4, distill_source="collected", pairs_per_row=0)
+    agent = DSRLNAAgent(dims["obs_dim"], base.noise_shape, dims["chunk_dim"], cfg)
     collector = FleetCollector(venv, base, agent, ExplorationConfig(**preset), seed=seed)
     collector.reset()
     return collector, agent

@@ -33,7 +33,7 @@ algorithm:
   gradient_steps: 1
   target_heads: 2
   backup_entropy: false
-  distill_source: collected  # Q^W distilled on the decisions' candidates (w, pi_dp(s, w)): no base call of its own
-  pairs_per_row: 0
+  distill_source: stored  # Q^W distilled on N(0, I) pairs made in the collection's base call: one learner for every method
+  pairs_per_row: 4
   td_bootstrap: refreshed  # a' kept per replay row, refresh_rows remade in each collection base call
   refresh_rows: 22  # per base call: one per fleet decision in step (docs/results/builtin_in_step/)

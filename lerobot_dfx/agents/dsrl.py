@@ -24,15 +24,15 @@ every gradient step, all on that step's batch, pairs through the base), kept as 
 **Where the base is called** (`distill_source`, `td_bootstrap`). The default calls no base in an update: the
 TD target's a' = pi_dp(s', w') is kept per replay row (`td_bootstrap="refreshed"`, `lerobot_dfx.agents.bootstrap`:
 w' drawn by the actor when the row's a' was made, `refresh_rows` rows remade in each collection base call; a'
-lags the actor), and Q^W is distilled on the pairs the collection's base call computed anyway, each row's
-decision's M candidates (w, pi_dp(s, w)) (`distill_source="collected"`: DF-ExpEnse's BC-SR w ~ N(0, I) and the
-actor's samples, so the distillation's w follow the collection's candidates, not N(0, I) alone). Both are
-approximations of the paper's sampling; on the main job they learned like the exact path on the same seeds
-(docs/results/builtin_collected/). The paper's sampling: `distill_source="base"` (fresh w ~ N(0, I) through the
-base at every distillation step) and `td_bootstrap="action_critic"` (a' through the base for the rows that
-bootstrap, a round's first a' and its fresh pairs in one base call: `_prefetch`, the same samples).
-`distill_source="stored"` makes pairs_per_row N(0, I) pairs per row in the collection's call (few fixed w per
-state: it learned slower, docs/results/builtin_stored_pairs/). `td_bootstrap="noise_critic"` replaces
+lags the actor), and Q^W is distilled on pairs_per_row pairs (w ~ N(0, I), pi_dp(s, w)) per row made in the
+collection's base call of its decision (`distill_source="stored"`: few fixed w per state), drawn from a stream of
+their own. **One learner for every method**: neither depends on how the exploration chose, so the same replay
+rows give every exploration method the same update (tests/test_fair_learner.py). Both are approximations of the
+paper's sampling: `distill_source="base"` (fresh w ~ N(0, I) through the base at every distillation step) and
+`td_bootstrap="action_critic"` (a' through the base for the rows that bootstrap, a round's first a' and its fresh
+pairs in one base call: `_prefetch`, the same samples). `distill_source="collected"` distills on each decision's
+own candidates (the earlier default): the learner then depends on the exploration method (vanilla distills on its
+executed noise alone), which is no ground for comparing methods. `td_bootstrap="noise_critic"` replaces
 min_k Q^A_targ(s', pi_dp(s', w')) by min_k Q^W_k(s', w') (no base call in a gradient step): an approximation
 beyond the paper's math (Q^W is only a distillation of Q^A, and has no Polyak target): on the same seed it
 collapsed where the exact target learned (built-in task: 0.52 vs 0.96 at 12k env steps; Lift: 0.30 -> 0.00 over
@@ -115,16 +115,18 @@ class DSRLConfig(AlgorithmConfig):
     # 'round': the reference's schedule (train_round: distillation once per call); 'per_step': distillation in
     # every gradient step on its batch (the earlier update, kept as the benchmarks' baseline).
     update_path: str = "round"
-    # Distillation pairs: 'collected' (default: each row's decision's M candidates (w, pi_dp(s, w)), which the
-    # collection's base call computes anyway (BC-SR's w ~ N(0, I), the others the actor's), plus pairs_per_row
-    # N(0, I) pairs), 'base' (fresh w ~ N(0, I) through the base at every distillation step: the paper's sampling)
-    # or 'stored' (pairs_per_row N(0, I) pairs made in the collection's base call of each row's decision; few fixed
-    # w per state: slower learning on the main job, docs/results/builtin_stored_pairs/). Rows without pairs (e.g.
-    # offline demos) fall back to fresh ones. Main job, same seeds: docs/results/builtin_collected/.
-    distill_source: str = "collected"
+    # Distillation pairs: 'stored' (default: pairs_per_row pairs (w ~ N(0, I), pi_dp(s, w)) made in the
+    # collection's base call of each row's decision, from a stream of their own: no base call in the distillation,
+    # and the same pairs whatever the exploration method), 'base' (fresh w ~ N(0, I) through the base at every
+    # distillation step: the paper's sampling, ~1.6x the main job's time) or 'collected' (each row's decision's M
+    # candidates (w, pi_dp(s, w)) plus pairs_per_row N(0, I) pairs: the pairs are the exploration's own, so the
+    # learner differs between methods, vanilla distilling on its executed noise alone: not for comparisons).
+    # Both 'stored' and 'base' give every method one learner (tests/test_fair_learner.py). Rows without pairs
+    # (e.g. offline demos) fall back to fresh ones. docs/results/builtin_compare/README.md has the measurements.
+    distill_source: str = "stored"
     # N(0, I) pairs made per replay row in the collector's base call of the decision ('stored': at least 1;
     # 'collected': on top of the candidates); each distillation step uses one of a row's pairs, drawn at random.
-    pairs_per_row: int = 0
+    pairs_per_row: int = 4
     # TD bootstrap: 'refreshed' (default: min Q^A_targ(s', a') with a' = pi_dp(s', w') kept per replay row, w' drawn
     # by the actor when it was made, `refresh_rows` rows remade in each collection base call; no base call in a
     # gradient step; a' lags the actor: on the main job it learned like the exact target,

@@ -44,6 +44,7 @@ from lerobot_dfx.exploration.scorers import make_scorer
 from lerobot_dfx.exploration.scoring import select_candidates
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.rl.rollout import final_info_value
+from lerobot_dfx.utils import stream_seed
 
 
 @dataclass
@@ -110,6 +111,9 @@ class FleetCollector:
         self.n = venv.num_envs
         self.everyone = np.ones(self.n, dtype=bool)  # out of step every agent steps at every env step
         self.generator = torch.Generator().manual_seed(seed)
+        # The stored distillation pairs' w ~ N(0, I) draw from a stream of their own, not the candidates': how many
+        # candidates a method draws must not change the pairs its learner is given (one learner for every method).
+        self.pair_generator = torch.Generator().manual_seed(stream_seed(seed, "distill_pairs"))
         self.seed = seed
         self.history = ObservationHistory(base.n_obs_steps, keys=tuple(base.observation_keys))
         self.stats = CollectorStats()
@@ -170,7 +174,8 @@ class FleetCollector:
         if not self.pairs_per_row and self.refresher is None:
             return (*self.agent.propose_candidates(s, self.spec, self.base, generator=self.generator), None)
         noises = self.agent.candidate_noises(s, self.spec, generator=self.generator)
-        return noises, *collection_call(self.base, s, noises, pos, self.pairs_per_row, self.generator, self.refresher)
+        return noises, *collection_call(self.base, s, noises, pos, self.pairs_per_row, self.pair_generator,
+                                            self.refresher)
 
     def _row_pairs(self, noises: Tensor, chunks: Tensor, made: dict[str, Tensor] | None) -> dict[str, Tensor]:
         """The deciding rows' distillation pairs: their candidates (w, pi_dp(s, w)) when the agent keeps them

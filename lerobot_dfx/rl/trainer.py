@@ -32,7 +32,7 @@ from tqdm import tqdm
 from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.metrics import MetricsLog
 from lerobot_dfx.rl.tracking import run_trackers
-from lerobot_dfx.utils import learner_threads, torch_threads
+from lerobot_dfx.utils import learner_threads, stream_seed, torch_threads
 
 log = logging.getLogger(__name__)
 
@@ -132,8 +132,13 @@ class Trainer:
         from lerobot_dfx.rl.collector import FleetCollector
 
         cfg = self.cfg
-        self.explorer = make_explorer(cfg.exploration.interest, cfg.explorer, self.dims, cfg.n_envs,
-                                      self.venv.single_observation_space, device=self.base.device)
+        # A baseline's models are made and trained from streams of their own: the learner's initial networks, its
+        # replay sampling and the evaluation's noise are then the same for every method of a seed (paired seeds).
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(stream_seed(cfg.seed, "explorer_init"))  # alike on every shard
+            self.explorer = make_explorer(cfg.exploration.interest, cfg.explorer, self.dims, cfg.n_envs,
+                                          self.venv.single_observation_space, device=self.base.device)
+        self.explorer_generator = torch.Generator().manual_seed(stream_seed(self.shard_seed, "explorer"))
         if self.world > 1:  # synchronous data-parallel learning: one agent, averaged gradients (docs/distributed.md)
             from lerobot_dfx.rl.distributed import share_learner_
 
@@ -144,7 +149,10 @@ class Trainer:
         if self.buffer.next_chunks:  # td_bootstrap='refreshed': the rows' a' ride on the collection's base calls
             from lerobot_dfx.agents.bootstrap import NextChunkRefresher
 
-            self.collector.refresher = NextChunkRefresher(self.agent, self.buffer, self.agent.refresh_rows, self.generator)
+            # Their w' from a stream of their own: the replay sampling's stream is the updates' alone.
+            self.refresh_generator = torch.Generator().manual_seed(stream_seed(self.shard_seed, "td_bootstrap"))
+            self.collector.refresher = NextChunkRefresher(self.agent, self.buffer, self.agent.refresh_rows,
+                                                          self.refresh_generator)
         # One evaluation policy per mode, each with its own noise stream (the same for every mode).
         self.policies = {mode: FinetunedPolicy(self.base, self.agent, seed=cfg.seed, mode=mode)
                          for mode in cfg.eval_modes}
@@ -154,7 +162,7 @@ class Trainer:
 
         step, state = self.resumed
         self.loop = LoopState(**restore_learner(state, self.agent, self.explorer, self.buffer, self.collector,
-                                                self.policies, self.generator))
+                                                self.policies, self.generator, self.explorer_generator))
         log.info("resumed %s at %d env steps (%d replay rows, %d updates)", self.out, step * self.world,
                  len(self.buffer), self.loop.updates)
         return state["metrics_rows"]
@@ -247,7 +255,7 @@ class Trainer:
                 for _ in range(steps):
                     loop.last = self.agent.update(sample(), self.base, self.generator)
             for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at its pace
-                loop.last.update(self.explorer.update(self.generator))
+                loop.last.update(self.explorer.update(self.explorer_generator))
         loop.updates += steps
         loop.owed_updates -= steps
 
@@ -281,6 +289,9 @@ class Trainer:
         for mode, policy in self.policies.items():
             if cfg.eval_videos:  # the recorder writes this evaluation's videos here
                 self.eval_venv.folder = self.out / "videos" / str(steps) / mode
+            # Every evaluation of every method of a seed runs the same episodes: the same env seeds and the same
+            # noise stream from its start (common random numbers: differences are the policies', not the draws').
+            policy.generator.manual_seed(stream_seed(cfg.seed, "eval_noise"))
             ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
                                  progress=f"eval {mode} at {steps}" if self.progress else None)
             per_mode.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
@@ -308,7 +319,8 @@ class Trainer:
 
         rows = self.metrics.rows if self.main else []
         state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.policies,
-                              self.generator, {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows)
+                              self.generator, {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows,
+                              self.explorer_generator)
         save_checkpoint(self.ckpt_dir, self.collector.stats.env_steps, state)
 
     # ---- the end -------------------------------------------------------------------------------------------------
