@@ -8,6 +8,7 @@
     lerobot-dfx push     --folder=outputs/finetune/<run> --repo_id=user/name [--private=true]
     lerobot-dfx sweep    --experiment=configs/experiments/<name>.yaml [--jobs=2]
     lerobot-dfx report   --runs=outputs/sweeps/<name> --out=docs/results/<name>
+    lerobot-dfx claims   --spec=configs/claims.yaml --out=docs/results/claims.md
 
 `lerobot-dfx <command> --help` lists every field with its meaning.
 """
@@ -167,6 +168,15 @@ def _report(argv):
     print(f"report of {summary['runs']} runs written to {summary['out']}")
 
 
+def _claims(argv):
+    from lerobot_dfx.commands.claims import ClaimsConfig, claims
+
+    cfg = _parse(ClaimsConfig, argv, "lerobot-dfx claims")
+    summary = claims(cfg)
+    print(summary["summary"])
+    print(f"{len(summary['rows'])} claim rows written to {summary['out']} and {summary['summary_out']}")
+
+
 COMMANDS = {
     "finetune": (_finetune, "DSRL-NA finetuning with DF-ExpEnse exploration (the main job)"),
     "demos": (_demos, "record scripted-expert episodes as a LeRobotDataset"),
@@ -176,6 +186,7 @@ COMMANDS = {
     "push": (_push, "upload a finetuned policy folder to the Hugging Face Hub"),
     "sweep": (_sweep, "run a grid of finetune runs from configs/experiments/*.yaml, in parallel, resumable"),
     "report": (_report, "learning curves (PNG) and tables (Markdown) of finetune runs, over seeds"),
+    "claims": (_claims, "re-run the reports of the result folders and judge the claims of configs/claims.yaml"),
 }
 
 

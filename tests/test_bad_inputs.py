@@ -580,6 +580,10 @@ def test_every_committed_config_passes_the_field_checks(path):
         SweepConfig(experiment=str(path))
         runs = expand(load_experiment(path))
         assert runs and all(draccus.parse(FinetuneConfig, args=run.args[1:]) for run in runs)
+    elif path.name == "claims.yaml":  # the paper's claims, read by `lerobot-dfx claims`
+        from lerobot_dfx.commands.claims import load_spec
+
+        load_spec(path)
     else:
         draccus.parse(_config_class(path), config_path=str(path), args=[])
 

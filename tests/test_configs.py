@@ -36,6 +36,11 @@ def test_config_file_parses(path):
         for run in expand(load_experiment(path)):
             draccus.parse(FinetuneConfig, args=run.args[1:])  # every field is checked when the config is made
         return
+    if path.name == "claims.yaml":  # the paper's claims, read by `lerobot-dfx claims`
+        from lerobot_dfx.commands.claims import load_spec
+
+        assert load_spec(path)
+        return
     cfg = draccus.parse(config_class(path), config_path=str(path), args=[])
     if getattr(cfg, "task", "two_route") in TASKS and hasattr(cfg, "validate"):
         cfg.validate()
