@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,7 +38,7 @@ def test_report_tables_and_curves_from_synthetic_runs(tmp_path):
     write_run(tmp_path / "runs" / "hop" / "s0", "hopper", "dfexpense", 0, [10.0, 50.0, 90.0], [0, 100, 200],
               collect=[0.0, 0.0, 0.0], key="eval_return")
     out = tmp_path / "report"
-    result = report(ReportConfig(runs=str(tmp_path / "runs"), out=str(out), threshold=0.8))
+    result = report(ReportConfig(runs=str(tmp_path / "runs"), out=str(out), threshold=0.8, bootstrap_reps=200))
     df = json.loads((out / "report.json").read_text())["two_route"]["dfexpense"]
     final = np.array([1.0, 0.9, 0.8])
     assert df["final_mean"] == pytest.approx(final.mean()) and df["final_std"] == pytest.approx(final.std(ddof=1))
@@ -55,9 +56,17 @@ def test_report_tables_and_curves_from_synthetic_runs(tmp_path):
     assert "final eval return" in md and "env steps to 80%" in md
     assert (out / "two_route.png").stat().st_size > 10_000 and (out / "hopper.png").is_file()
     assert (out / "runs" / "two_route" / "dfexpense" / "s2" / "metrics.jsonl").is_file()
+    # the "vs vanilla" table where the task has vanilla (hopper has none: no table); one seed: degenerate intervals
+    assert "**two_route: vs vanilla**" in md and "hopper: vs" not in md
+    assert maxq["vs_baseline"]["final"]["paired_seeds"] == [0] and "(1 seed: degenerate)" in md
+    assert maxq["final_iqm_ci95"] == [0.9, 0.9] and len(df["curve_iqm_ci95"][0]) == len(steps)
+    # a report of the runs/ it copied, into the same folder: nothing is copied onto itself
+    assert report(ReportConfig(runs=str(out / "runs"), out=str(out), bootstrap_reps=20))["runs"] == 8
+    with pytest.raises(ConfigError, match="would copy .* inside --runs"):  # copies among the runs reported
+        report(ReportConfig(runs=str(tmp_path / "runs"), out=str(tmp_path / "runs" / "report"), bootstrap_reps=20))
     write_run(tmp_path / "runs" / "vanilla" / "s9", "two_route", "vanilla", 9, [0.0, 0.0], [0, 1000])
     (tmp_path / "runs" / "vanilla" / "s9" / "summary.json").unlink()  # unfinished: left out of the report
-    assert report(ReportConfig(runs=str(tmp_path / "runs"), out=str(out)))["runs"] == 8
+    assert report(ReportConfig(runs=str(tmp_path / "runs"), out=str(out), bootstrap_reps=20))["runs"] == 8
     (tmp_path / "empty").mkdir()
     with pytest.raises(ConfigError, match="no finetune runs"):
         report(ReportConfig(runs=str(tmp_path / "empty"), out=str(out)))
@@ -91,7 +100,7 @@ def test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones(tiny
     with pytest.raises(ConfigError, match="other arguments"):
         sweep(SweepConfig(experiment=str(path)))
     assert (runs[0].folder / "summary.json").stat().st_mtime == stamp  # kept
-    assert main(["report", f"--runs={tmp_path / 'sweep'}", f"--out={tmp_path / 'report'}"]) == 0
+    assert main(["report", f"--runs={tmp_path / 'sweep'}", f"--out={tmp_path / 'report'}", "--bootstrap_reps=50"]) == 0
     assert "| dfexpense_k2 |" in (tmp_path / "report" / "report.md").read_text()
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({**spec, "presets": ["nope"]}))
@@ -109,3 +118,16 @@ def test_iqm_is_the_mean_of_the_middle_half_and_its_bootstrap_interval_covers_it
     assert lo <= iqm(x) <= hi and 0.1 <= lo < hi <= 0.9
     assert iqm_interval(x) == (lo, hi)  # seeded: the same interval every time
     assert iqm_interval(np.array([0.5, 0.5, 0.5])) == (0.5, 0.5)
+
+
+def test_a_sweep_seed_by_seed_starts_every_methods_seed_before_the_next_seed():
+    from lerobot_dfx.commands.sweep import launch_order
+
+    experiment = Path(__file__).resolve().parents[1] / "configs" / "experiments" / "builtin_compare.yaml"
+    runs = expand(load_experiment(experiment))
+    by_seed = launch_order(runs, "seeds")
+    assert [r.seed for r in by_seed] == sorted(r.seed for r in runs)
+    assert [r.label for r in by_seed[:6]] == ["vanilla", "dfexpense", "maxq", "maxq_bcsr", "e3b_state", "plan2explore"]
+    assert launch_order(runs, "grid") == runs and len(by_seed) == 60
+    with pytest.raises(ConfigError, match="order"):
+        SweepConfig(experiment=str(experiment), order="random")

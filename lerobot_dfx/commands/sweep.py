@@ -2,6 +2,7 @@
 as parallel processes, resumable.
 
     lerobot-dfx sweep --experiment=configs/experiments/builtin_main.yaml [--jobs=2] [--dry_run=true] [--only=maxq]
+                      [--order=seeds]
 
 An experiment file (see configs/experiments/):
 
@@ -37,7 +38,7 @@ from pathlib import Path
 import yaml
 
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import at_least, existing_file, not_a_file, recheck
+from lerobot_dfx.validation import at_least, existing_file, not_a_file, one_of, recheck
 
 log = logging.getLogger(__name__)
 
@@ -58,11 +59,15 @@ class SweepConfig:
     rerun_changed: bool = False
     # Replaces the experiment's output_dir.
     output_dir: str = ""
+    # The order runs start in: 'grid' (task, preset, variant, seed) or 'seeds' (seed by seed: every method's seed 0
+    # first, so that the runs finished so far pair up across methods when a long sweep is cut short).
+    order: str = "grid"
 
     def __post_init__(self):
         existing_file(self, "experiment", "experiment YAML file (configs/experiments/*.yaml)")
         at_least(self, "jobs", 0)  # 0: one per CPU core
         not_a_file(self, "output_dir")
+        one_of(self, "order", ("grid", "seeds"))
 
 
 @dataclass
@@ -153,6 +158,11 @@ def expand(spec: dict, output_dir: str = "") -> list[Run]:
     return runs
 
 
+def launch_order(runs: list[Run], order: str) -> list[Run]:
+    """The runs in the order they start: the grid's, or seed by seed (the grid's order within a seed)."""
+    return sorted(runs, key=lambda r: r.seed) if order == "seeds" else list(runs)
+
+
 def status(run: Run) -> str:
     """'finished' (same arguments), 'changed' (finished with other arguments), 'resume' (unfinished, with a
     checkpoint to continue from) or 'todo'."""
@@ -191,7 +201,7 @@ def sweep(cfg: SweepConfig) -> dict:
         raise ConfigError(f"{len(changed)} finished runs were made with other arguments than the experiment now "
                           f"gives ({', '.join(changed[:3])}{', ...' if len(changed) > 3 else ''}); their results are "
                           "kept: pass --rerun_changed=true to replace them, or point --output_dir elsewhere")
-    todo = [r for r in runs if states[r.name] != "finished"]
+    todo = launch_order([r for r in runs if states[r.name] != "finished"], cfg.order)
     jobs = cfg.jobs or os.cpu_count() or 1
     log.info("sweep %s: %d runs, %d finished, %d to run, %d at a time", spec["name"], len(runs),
              len(runs) - len(todo), len(todo), jobs)
