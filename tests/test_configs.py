@@ -80,8 +80,14 @@ def test_bimanual_resfit_configs_hold_the_references_values(task):
     cfg = draccus.parse(FinetuneConfig, config_path=str(CONFIGS / "resfit" / f"{task}.yaml"), args=[])
     r = cfg.algorithm
     assert cfg.algo == "resfit" and cfg.task == task and r.action_scale == 0.2 and r.ensemble_size == 10
-    assert (r.critic_lr, r.n_step, r.gamma, r.gradient_steps, r.offline_fraction, r.grad_clip) == (1e-4, 3, 0.99, 4, 0.5, 1.0)
+    assert (r.critic_lr, r.offline_fraction, r.grad_clip, r.batch_size, r.tau) == (1e-4, 0.5, 1.0, 256, 0.005)
     assert 1e-6 <= r.actor_lr <= 5e-6 and r.exploration_std == 0.05 and r.target_noise_clip == 0.3
+    # The reference counts per env step, we per decision of c = 4 env steps and per round of N = 4 decisions
+    # (docs/resfit_units.md): gamma 0.99 per step, n-step 3 steps, UTD 4 per step, warm-up 10k steps, replay 200k.
+    c, n = 4, cfg.n_envs
+    assert n == 4 and abs(r.gamma - 0.99**c) < 1e-4 and r.n_step == max(1, round(3 / c))
+    assert r.gradient_steps == 4 * c * n and r.actor_delay == 4
+    assert (cfg.learning_starts, cfg.buffer_capacity) == (10_000 // c, 200_000 // c)
 
 
 def test_eval_envs_default_is_one_env_per_episode_in_process_and_ten_in_subprocesses():
