@@ -11,7 +11,8 @@
 # Verdict rule:
 #   supported     the interval lies entirely on the claimed side of 0 (greater: lo > 0; less: hi < 0)
 #   contradicted  it lies entirely on the other side (greater: hi < 0; less: lo > 0)
-#   not shown     otherwise, or fewer than min_seeds paired seeds (one seed's interval is degenerate)
+#   not shown     otherwise, or fewer than min_seeds paired seeds (a percentile bootstrap over 2-4 seeds is too
+#                 narrow to trust: with 2 seeds its interval is the range of two numbers)
 #   not run       either method (or the folder, or the task) has no runs there
 #   no_difference supported where the interval lies within [-margin, margin], contradicted where it lies entirely
 #                 outside it, not shown otherwise
@@ -22,7 +23,7 @@
 # folders below; default all) and tasks (default every task those folders have). Labels are a sweep's:
 # <preset> or <preset>_<variant> (configs/experiments/*.yaml).
 
-min_seeds: 2
+min_seeds: 5
 threshold: 0.8
 
 results:
@@ -90,9 +91,9 @@ claims:
     results: [builtin_compare]
 
   - name: M saturates
-    # M=7 within 0.05 success rate of M=5 (the interval of the difference inside [-0.05, 0.05])
-    method: dfexpense_M7
-    baseline: dfexpense_M5
+    # M=5 and M=7 within 0.05 success rate of the default M=3 (the paper: "comparable across all settings")
+    method: [dfexpense_M5, dfexpense_M7]
+    baseline: dfexpense
     direction: no_difference
     margin: 0.05
     metrics: [auc, final]

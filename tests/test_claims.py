@@ -77,6 +77,7 @@ def test_verdicts_follow_the_interval_of_the_paired_difference():
     assert verdict((-0.3, -0.1), "greater") == "contradicted" and verdict((-0.3, -0.1), "less") == "supported"
     assert verdict((-0.1, 0.2), "greater") == "not shown" and verdict((0.0, 0.2), "greater") == "not shown"
     assert verdict((0.1, 0.3), "greater", seeds=1) == "not shown"  # one seed: a degenerate interval proves nothing
+    assert verdict((0.1, 0.3), "greater", seeds=4) == "not shown" and verdict((0.1, 0.3), "greater", seeds=5) == "supported"
     assert verdict((-0.02, 0.03), "no_difference", 0.05) == "supported"
     assert verdict((0.1, 0.2), "no_difference", 0.05) == "contradicted"
     assert verdict((0.0, 0.1), "no_difference", 0.05) == "not shown"
@@ -103,7 +104,7 @@ def _spec(path, results):
               {"name": "ghost beats vanilla", "method": "ghost", "baseline": "vanilla", "metrics": ["auc"]},
               {"name": "M saturates", "method": "dfexpense_M7", "baseline": "vanilla", "direction": "no_difference",
                "margin": 0.05, "results": ["compare"]}]
-    path.write_text(yaml.safe_dump({"results": results, "claims": claims}))
+    path.write_text(yaml.safe_dump({"results": results, "claims": claims, "min_seeds": 3}))  # 3 synthetic seeds
     return path
 
 

@@ -43,7 +43,7 @@ VERDICT_RULE = (
     "Verdict rule, on the 95% interval [lo, hi] of the paired per-seed difference method - baseline: "
     "**supported** where it lies entirely on the claimed side of 0 (lo > 0 for a claimed gain, hi < 0 for a claimed "
     "loss), **contradicted** where it lies entirely on the other side, **not shown** otherwise (or with fewer than "
-    "{min_seeds} paired seeds: a single seed's interval is degenerate), **not run** where either method has no runs "
+    "{min_seeds} paired seeds: a percentile bootstrap over so few seeds is too narrow to trust), **not run** where either method has no runs "
     "there. A claim of no difference is supported where the interval lies within ±margin, contradicted where it "
     "lies entirely outside it.")
 
@@ -114,8 +114,9 @@ class ClaimsSpec:
     # Result folders, each holding runs/<task>/<label>/s<seed>/ (a missing one: its claims are "not run").
     results: list[str]
     claims: list[Claim]
-    # Fewer paired seeds than this: "not shown" whatever the interval.
-    min_seeds: int = 2
+    # Fewer paired seeds than this: "not shown" whatever the interval (a percentile bootstrap over 2-4 seeds is
+    # too narrow: with 2 seeds its interval is the range of two numbers).
+    min_seeds: int = 5
     # The report's threshold (env steps to this success rate) when it is re-run.
     threshold: float = 0.8
 
@@ -165,7 +166,7 @@ def load_spec(path: Path) -> ClaimsSpec:
     return spec
 
 
-def verdict(ci, direction: str, margin: float = 0.0, seeds: int = 2, min_seeds: int = 2) -> str:
+def verdict(ci, direction: str, margin: float = 0.0, seeds: int = 5, min_seeds: int = 5) -> str:
     """The verdict of one effect interval (see the module docstring)."""
     if ci is None or seeds < min_seeds:
         return "not shown"
