@@ -1,0 +1,15 @@
+# lerobot-dfx sweep --experiment=configs/experiments/lift_compare.yaml --jobs=2 --order=seeds
+# lerobot-dfx claims --spec=configs/claims.yaml        (regenerates docs/results/lift_compare/ and claims.md)
+# The main comparison on RoboMimic Lift with the committed Lift CPU config (configs/dsrl/lift_cpu.yaml: 30k env
+# steps, 100 stochastic-eval episodes every 5k, stored distillation pairs and the exact TD target: one learner for
+# every method), 5 paired seeds of vanilla, maxq and dfexpense. The base is pinned: the zoo Lift base made once
+# and committed with its hash and its own 100-episode evaluation (docs/results/lift_compare/base/, README there);
+# re-made bases have scored 0.33-0.66. A run takes ~30 min alone on 2 cores: 15 runs ~7.5 CPU-hours.
+name: lift_compare
+output_dir: outputs/sweeps/lift_compare
+tasks:
+  robomimic_lift:
+    config_path: configs/dsrl/lift_cpu.yaml
+    base.path: docs/results/lift_compare/base
+presets: [vanilla, dfexpense, maxq]
+seeds: [0, 1, 2, 3, 4]

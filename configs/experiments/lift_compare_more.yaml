@@ -1,0 +1,12 @@
+# lerobot-dfx sweep --experiment=configs/experiments/lift_compare_more.yaml --jobs=2 --order=seeds
+# Lift's other methods and ablations, seeds 0-2 of lift_compare.yaml (the same run folder: each pairs with those
+# seeds' vanilla / dfexpense runs), the same config and pinned base: Max-Q with BC-SR, E3B-State, Plan2Explore,
+# DF-ExpEnse without BC-SR and with per-agent normalization. 15 runs ~7.5 CPU-hours.
+name: lift_compare_more
+output_dir: outputs/sweeps/lift_compare
+tasks:
+  robomimic_lift:
+    config_path: configs/dsrl/lift_cpu.yaml
+    base.path: docs/results/lift_compare/base
+presets: [maxq_bcsr, e3b_state, plan2explore, dfexpense_nobcsr, dfexpense_isolated]
+seeds: [0, 1, 2]
