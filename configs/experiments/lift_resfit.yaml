@@ -1,0 +1,10 @@
+# lerobot-dfx sweep --experiment=configs/experiments/lift_resfit.yaml --jobs=2 --order=seeds
+# ResFiT where a residual can matter: Lift from the pinned base (0.34), dfexpense vs vanilla, 3 paired seeds, with
+# the reference's units converted (configs/resfit/lift_cpu.yaml, docs/resfit_units.md). Not run yet.
+name: lift_resfit
+output_dir: outputs/sweeps/lift_resfit
+tasks:
+  robomimic_lift:
+    config_path: configs/resfit/lift_cpu.yaml
+presets: [vanilla, dfexpense]
+seeds: [0, 1, 2]
