@@ -106,3 +106,8 @@ claims:
     direction: less
     metrics: [auc, final]
     results: [builtin_compare]
+    caveat: >-
+      confounded with the number of updates. The budget counts the fleet's env steps and the learner takes
+      gradient_steps updates per fleet decision round (as the DSRL reference takes its updates per vector-env
+      step), so a fleet of N makes 4/N times the default's updates per env step (seed 0: N1 2,840 updates, N2
+      1,375, N4 687, N8 344). The effect measured is mostly the updates', not the fleet normalization's.

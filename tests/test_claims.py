@@ -103,7 +103,7 @@ def _spec(path, results):
               {"name": "noisy beats vanilla", "method": "noisy", "baseline": "vanilla", "metrics": ["auc"]},
               {"name": "ghost beats vanilla", "method": "ghost", "baseline": "vanilla", "metrics": ["auc"]},
               {"name": "M saturates", "method": "dfexpense_M7", "baseline": "vanilla", "direction": "no_difference",
-               "margin": 0.05, "results": ["compare"]}]
+               "margin": 0.05, "results": ["compare"], "caveat": "budget-bound"}]
     path.write_text(yaml.safe_dump({"results": results, "claims": claims, "min_seeds": 3}))  # 3 synthetic seeds
     return path
 
@@ -130,6 +130,8 @@ def test_claims_command_reruns_the_reports_and_writes_the_verdicts(tmp_path, cap
     assert verdicts[("M saturates", "auc")] == "supported"
     assert "| dfexpense beats vanilla | - (not_yet) | auc no runs in" in summary  # a missing folder: not run
     assert "+0.350 [+0.300, +0.400]" in md  # dfexpense's final: the mean of the per-seed differences [interval]
+    assert "**Caveat:** budget-bound" in md and "\\* M saturates: budget-bound" in summary  # marked, explained
+    assert "| supported* |" in summary and "| not run* |" not in summary
     assert "claim rows written to" in capsys.readouterr().out
 
 

@@ -93,6 +93,8 @@ class Claim:
     results: list[str] = field(default_factory=list)
     # The tasks it is judged on; empty: every task of those folders.
     tasks: list[str] = field(default_factory=list)
+    # What the design cannot separate (e.g. a confound), printed with the claim's table and marked in the summary.
+    caveat: str = ""
 
     def __post_init__(self):
         require(self, "name", isinstance(self.name, str) and bool(self.name.strip()), "a non-empty string")
@@ -100,6 +102,7 @@ class Claim:
             require(self, name, _labels(getattr(self, name)) is not None, "a method label or a list of labels")
             setattr(self, name, _labels(getattr(self, name)))
         one_of(self, "direction", DIRECTIONS)
+        require(self, "caveat", isinstance(self.caveat, str), "a string")
         require(self, "metrics", isinstance(self.metrics, list) and bool(self.metrics)
                 and set(self.metrics) <= set(METRICS), "a non-empty list of " + ", ".join(METRICS))
         non_negative(self, "margin")
@@ -275,7 +278,8 @@ def _statement(claim: Claim) -> str:
 
 
 def claim_table(claim: Claim, rows: list[dict]) -> str:
-    lines = [f"## {claim.name}", "", _statement(claim), "",
+    caveat = [f"**Caveat:** {claim.caveat}", ""] if claim.caveat else []
+    lines = [f"## {claim.name}", "", _statement(claim), "", *caveat,
              "| claim | task (results) | comparison | metric | seeds paired | effect: paired mean diff [95% CI] | "
              "P(improvement) [95% CI] | verdict |", "|---|---|---|---|---:|---:|---:|---|"]
     lines += [f"| {claim.name} | {_where(r)} | {r['method']} vs {r['baseline']} | {r['metric']} | "
@@ -289,8 +293,10 @@ def summary_table(claims: list[Claim], rows: dict[str, list[dict]]) -> str:
         pairs = len(claim.method) * len(claim.baseline) > 1
         for r in rows[claim.name]:
             name = claim.name + (f" ({r['method']} vs {r['baseline']})" if pairs else "")
-            lines.append(f"| {name} | {_where(r)} | {r['metric']} {_effect(r)} | {r['verdict']} |")
-    return "\n".join(lines)
+            mark = "*" if claim.caveat and r["verdict"] != "not run" else ""
+            lines.append(f"| {name} | {_where(r)} | {r['metric']} {_effect(r)} | {r['verdict']}{mark} |")
+    notes = [f"\n\n\\* {c.name}: {c.caveat}" for c in claims if c.caveat]
+    return "\n".join(lines) + "".join(notes)
 
 
 def claims(cfg: ClaimsConfig) -> dict:
