@@ -161,8 +161,8 @@ def load_spec(path: Path) -> ClaimsSpec:
     spec.claims = [_build(Claim, c, f"{path}: claims[{i}]" + (f" ({c['name']!r})" if isinstance(c, dict)
                                                                  and "name" in c else ""))
                    for i, c in enumerate(spec.claims)]
+    known = set(spec.results) | {Path(r).name for r in spec.results}
     for i, claim in enumerate(spec.claims):
-        known = set(spec.results) | {Path(r).name for r in spec.results}
         if bad := [r for r in claim.results if r not in known]:
             raise ConfigError(f"{path}: claims[{i}] ({claim.name!r}): results={bad[0]!r} is not one of the spec's "
                               f"results ({', '.join(spec.results)})")

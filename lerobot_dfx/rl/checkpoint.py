@@ -347,20 +347,16 @@ def set_generator_state(generator: torch.Generator, state: Tensor) -> None:
 
 
 # ---- a finetune run's learner: everything a resumed run needs ------------------------------------------------------
-def learner_state(agent, explorer, buffer, nstep, collector, policies: dict, generator, loop: dict, rows,
-                  explorer_generator: torch.Generator | None = None) -> dict:
-    """Everything a resumed run needs to continue learning exactly where this one stood (see LoopState)."""
+def learner_state(agent, explorer, buffer, nstep, collector, streams: dict[str, torch.Generator], loop: dict,
+                  rows) -> dict:
+    """Everything a resumed run needs to continue learning exactly where this one stood (see LoopState). `streams`:
+    the run's named random streams (the updates', the collector's, ...), each saved under its name."""
     return {
         "agent": agent_state(agent),
         "explorer": None if explorer is None else {**agent_state(explorer), "memory": explorer.memory.state_dict()},
         "buffer": buffer.state_dict(),
         "nstep_pending": [dict(row) for queue in nstep.pending for row in queue],
-        "generators": {"update": generator_state(generator), "collector": generator_state(collector.generator),
-                       "distill_pairs": generator_state(collector.pair_generator),
-                       **({} if explorer is None else {"explorer": generator_state(explorer_generator)}),
-                       **({} if getattr(collector, "refresher", None) is None
-                          else {"td_bootstrap": generator_state(collector.refresher.generator)}),
-                       **{f"policy_{mode}": generator_state(p.generator) for mode, p in policies.items()}},
+        "generators": {name: generator_state(g) for name, g in streams.items()},
         "rng": rng_state(),
         "stats": asdict(collector.stats),
         "loop": dict(loop),
@@ -368,8 +364,7 @@ def learner_state(agent, explorer, buffer, nstep, collector, policies: dict, gen
     }
 
 
-def restore_learner(state, agent, explorer, buffer, collector, policies: dict, generator,
-                    explorer_generator: torch.Generator | None = None) -> dict:
+def restore_learner(state, agent, explorer, buffer, collector, streams: dict[str, torch.Generator]) -> dict:
     """Load `learner_state` back. N-step windows that were pending enter the buffer as cut windows (fewer than n
     decisions, bootstrapping from their last next_obs): their episodes do not continue after a resume."""
     from lerobot_dfx.rl.collector import CollectorStats
@@ -382,17 +377,9 @@ def restore_learner(state, agent, explorer, buffer, collector, policies: dict, g
     if state["nstep_pending"]:
         pending = state["nstep_pending"]
         buffer.add(**{k: torch.stack([torch.as_tensor(r[k]) for r in pending]) for k in pending[0] if k != "agent"})
-    set_generator_state(generator, state["generators"]["update"])
-    set_generator_state(collector.generator, state["generators"]["collector"])
-    streams = state["generators"]  # the pair and explorer streams of their own: absent from older checkpoints
-    if "distill_pairs" in streams:
-        set_generator_state(collector.pair_generator, streams["distill_pairs"])
-    if explorer_generator is not None and "explorer" in streams:
-        set_generator_state(explorer_generator, streams["explorer"])
-    if getattr(collector, "refresher", None) is not None and "td_bootstrap" in streams:
-        set_generator_state(collector.refresher.generator, streams["td_bootstrap"])
-    for mode, policy in policies.items():  # the evaluation policies, one per mode
-        set_generator_state(policy.generator, state["generators"][f"policy_{mode}"])
+    for name, generator in streams.items():  # a stream newer than the checkpoint starts from its seed
+        if name in state["generators"]:
+            set_generator_state(generator, state["generators"][name])
     set_rng_state(state["rng"])
     collector.stats = CollectorStats(**state["stats"])
     return dict(state["loop"])

@@ -122,6 +122,10 @@ class FleetCollector:
         self.on_step = None  # optional callback(actions, obs, reward, terminated, truncated, info) after each env step
         self.refresher = None  # DSRL-NA td_bootstrap='refreshed': a NextChunkRefresher riding on the base calls
 
+    def streams(self) -> dict[str, torch.Generator]:
+        """The collector's named random streams (saved in checkpoints)."""
+        return {"collector": self.generator, "distill_pairs": self.pair_generator}
+
     def reset(self, seed: int | None = None) -> None:
         """Start every agent's episode (a resumed run passes a new seed: its episodes must not replay the first)."""
         obs, _ = self.venv.reset(seed=self.seed if seed is None else seed)

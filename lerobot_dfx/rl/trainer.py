@@ -138,7 +138,6 @@ class Trainer:
             torch.manual_seed(stream_seed(cfg.seed, "explorer_init"))  # alike on every shard
             self.explorer = make_explorer(cfg.exploration.interest, cfg.explorer, self.dims, cfg.n_envs,
                                           self.venv.single_observation_space, device=self.base.device)
-        self.explorer_generator = torch.Generator().manual_seed(stream_seed(self.shard_seed, "explorer"))
         if self.world > 1:  # synchronous data-parallel learning: one agent, averaged gradients (docs/distributed.md)
             from lerobot_dfx.rl.distributed import share_learner_
 
@@ -146,15 +145,20 @@ class Trainer:
         self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
                                         explorer=self.explorer, ctx=self.ctx, in_step=cfg.fleet_in_step)
         self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
+        # The run's named random streams, each checkpointed: the updates' (replay sampling) is theirs alone.
+        self.streams = {"update": self.generator, **self.collector.streams()}
+        if self.explorer is not None:
+            self.streams["explorer"] = torch.Generator().manual_seed(stream_seed(self.shard_seed, "explorer"))
         if self.buffer.next_chunks:  # td_bootstrap='refreshed': the rows' a' ride on the collection's base calls
             from lerobot_dfx.agents.bootstrap import NextChunkRefresher
 
-            # Their w' from a stream of their own: the replay sampling's stream is the updates' alone.
-            self.refresh_generator = torch.Generator().manual_seed(stream_seed(self.shard_seed, "td_bootstrap"))
+            self.streams["td_bootstrap"] = torch.Generator().manual_seed(stream_seed(self.shard_seed, "td_bootstrap"))
             self.collector.refresher = NextChunkRefresher(self.agent, self.buffer, self.agent.refresh_rows,
-                                                          self.refresh_generator)
-        # One evaluation policy per mode, each with its own noise stream (the same for every mode).
-        self.policies = {mode: FinetunedPolicy(self.base, self.agent, seed=cfg.seed, mode=mode)
+                                                          self.streams["td_bootstrap"])
+        # One evaluation policy per mode. Each evaluation restarts its noise from this seed (the same for every mode
+        # and method), so the policies' streams need no checkpoint.
+        self.eval_noise_seed = stream_seed(cfg.seed, "eval_noise")
+        self.policies = {mode: FinetunedPolicy(self.base, self.agent, seed=self.eval_noise_seed, mode=mode)
                          for mode in cfg.eval_modes}
 
     def _restore(self) -> list[dict]:
@@ -162,7 +166,7 @@ class Trainer:
 
         step, state = self.resumed
         self.loop = LoopState(**restore_learner(state, self.agent, self.explorer, self.buffer, self.collector,
-                                                self.policies, self.generator, self.explorer_generator))
+                                                self.streams))
         log.info("resumed %s at %d env steps (%d replay rows, %d updates)", self.out, step * self.world,
                  len(self.buffer), self.loop.updates)
         return state["metrics_rows"]
@@ -255,7 +259,7 @@ class Trainer:
                 for _ in range(steps):
                     loop.last = self.agent.update(sample(), self.base, self.generator)
             for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at its pace
-                loop.last.update(self.explorer.update(self.explorer_generator))
+                loop.last.update(self.explorer.update(self.streams["explorer"]))
         loop.updates += steps
         loop.owed_updates -= steps
 
@@ -291,7 +295,7 @@ class Trainer:
                 self.eval_venv.folder = self.out / "videos" / str(steps) / mode
             # Every evaluation of every method of a seed runs the same episodes: the same env seeds and the same
             # noise stream from its start (common random numbers: differences are the policies', not the draws').
-            policy.generator.manual_seed(stream_seed(cfg.seed, "eval_noise"))
+            policy.generator.manual_seed(self.eval_noise_seed)
             ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
                                  progress=f"eval {mode} at {steps}" if self.progress else None)
             per_mode.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
@@ -318,9 +322,8 @@ class Trainer:
         from lerobot_dfx.rl.checkpoint import learner_state, save_checkpoint
 
         rows = self.metrics.rows if self.main else []
-        state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.policies,
-                              self.generator, {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows,
-                              self.explorer_generator)
+        state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.streams,
+                              {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows)
         save_checkpoint(self.ckpt_dir, self.collector.stats.env_steps, state)
 
     # ---- the end -------------------------------------------------------------------------------------------------
