@@ -57,6 +57,30 @@ def test_td_target_without_backup_entropy_is_the_plain_bellman_target():
                                r + 0.9 * not_terminal * qw_next)
 
 
+@pytest.mark.parametrize("td_bootstrap", ["refreshed", "noise_critic"])
+def test_batch_td_target_discounts_n_step_rows_by_gamma_to_their_nsteps(td_bootstrap):
+    """A replay row spanning n decisions (rl.nstep: r = R^(n), s' n decisions on) bootstraps with gamma^n:
+    y = r + gamma^nsteps (1 - terminal) min_k Q(s', .), on fixed rows of 1, 2 and 3 decisions and a terminal."""
+    cfg = DSRLConfig(hidden=8, layers=1, ensemble_size=3, gamma=0.9, target_heads=0, td_bootstrap=td_bootstrap)
+    agent = DSRLNAAgent(obs_dim=3, noise_shape=(2, 2), chunk_dim=4, cfg=cfg)
+    g = torch.Generator().manual_seed(0)
+    batch = {"obs": torch.randn(4, 3, generator=g), "chunk": torch.randn(4, 4, generator=g),
+             "next_obs": torch.randn(4, 3, generator=g), "next_chunk": torch.randn(4, 4, generator=g),
+             "reward": torch.tensor([1.0, 0.5, 0.0, 2.0]), "nsteps": torch.tensor([1, 2, 3, 3]),
+             "terminal": torch.tensor([False, False, False, True])}
+    y = agent.batch_td_target(batch, NoBase(agent), torch.Generator().manual_seed(1))
+    if td_bootstrap == "refreshed":  # the row's kept a'
+        q_next = agent.q_action_target(torch.cat([batch["next_obs"], batch["next_chunk"]], -1)).amin(-1)
+    else:  # Q^W(s', w'), w' the actor's draw from the same stream
+        w_next, _ = agent.actor(batch["next_obs"], generator=torch.Generator().manual_seed(1))
+        q_next = agent.q_noise(torch.cat([batch["next_obs"], w_next], -1)).amin(-1)
+    discount = torch.tensor([0.9, 0.9**2, 0.9**3, 0.0])
+    torch.testing.assert_close(y, batch["reward"] + discount * q_next)
+    one_step = agent.batch_td_target({k: v for k, v in batch.items() if k != "nsteps"}, NoBase(agent),
+                                     torch.Generator().manual_seed(1))  # no nsteps: one decision per row
+    torch.testing.assert_close(one_step, batch["reward"] + torch.tensor([0.9, 0.9, 0.9, 0.0]) * q_next)
+
+
 def test_updates_train_the_critics_and_leave_the_base_bit_identical(tiny_base):
     torch.manual_seed(0)
     dims = agent_dims(tiny_base)

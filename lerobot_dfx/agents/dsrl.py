@@ -10,6 +10,9 @@ critic ensemble, alpha_ent the SAC temperature (not DF-ExpEnse's alpha).
     pi:   min_theta E[alpha_ent log pi(w|s) - min_k Q^W_k(s, w)],  w ~ pi_theta(s)
     alpha_ent: min E[-log alpha_ent (log pi(w|s) + target_entropy)]
 
+gamma is per decision: a replay row spanning n decisions (its `nsteps`, `lerobot_dfx.rl.nstep`) bootstraps with
+gamma^n. The trainer builds DSRL-NA's rows one decision each (DSRLConfig has no n_step), so gamma^1 there.
+
 The actor is a tanh-squashed Gaussian scaled by the action magnitude b: w = b * tanh(u), u ~ N(mu(s), sigma(s)).
 **b and the entropy**: log pi is the density of w / b = tanh(u), i.e. without the D ln b of the scaling. The public
 reference applies no b on this path (b = 1), so its target entropy 0 and its soft TD term are those of tanh(u);
@@ -70,7 +73,7 @@ class DSRLConfig(AlgorithmConfig):
     """DSRL-NA hyperparameters. The defaults are CPU-sized (2 cores) for the built-in task; the paper's GPU-sized
     values (width 2048, 20-30 gradient steps, 10 distillation steps, tau 0.005, ...) are in configs/dsrl/*.yaml.
 
-    Defaults that deviate from the paper on purpose, each measured on the built-in task (README, "Where the CPU
+    Defaults that deviate from the paper on purpose, each measured on the built-in task (docs/learner.md, "Where the CPU
     defaults deviate"). With 1 gradient step per decision round instead of 20, the target critic must move faster
     (tau 0.05, not 0.005) for values to propagate back over the ~12 decisions to the sparse reward. The TD
     target leaves out the entropy bonus (`backup_entropy`), the temperature starts at 0.01 (reference: 1.0), the
@@ -143,7 +146,7 @@ class DSRLConfig(AlgorithmConfig):
     # False (the default): y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's
     # `backup_entropy`). With a positive entropy every non-terminal decision earns alpha_ent H, so where success
     # ends the episode (the built-in task, terminate_on_success in the CPU task configs) the soft value of not
-    # succeeding grows past the sparse reward of 1 (see README, "The learner").
+    # succeeding grows past the sparse reward of 1 (see docs/learner.md).
     backup_entropy: bool = False
     # The noise actor's initialization: 'prior' (state-independent, samples with N(0, I)'s variance: the untrained
     # actor acts like the base fed plain noise) or 'default' (PyTorch's, as the reference). See NoiseActor.
@@ -335,27 +338,32 @@ class DSRLNAAgent(nn.Module):
 
     @torch.no_grad()
     def td_target(self, r: Tensor, s_next: Tensor, a_next: Tensor, logp_next: Tensor, not_terminal: Tensor,
-                  generator: torch.Generator | None = None) -> Tensor:
-        """y = r + gamma (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')] (the last term only with
-        backup_entropy)."""
+                  generator: torch.Generator | None = None, nsteps: Tensor | None = None) -> Tensor:
+        """y = r + gamma^nsteps (1 - terminal) [min_k Q^A_targ(s', a') - alpha_ent log pi(w'|s')] (the last term
+        only with backup_entropy; nsteps None: one decision per row)."""
         return self._bellman(r, self.q_action_target, torch.cat([s_next, a_next], -1), logp_next, not_terminal,
-                             generator)
+                             generator, nsteps)
 
     @torch.no_grad()
     def td_target_noise_critic(self, r: Tensor, s_next: Tensor, w_next: Tensor, logp_next: Tensor,
-                               not_terminal: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """td_bootstrap='noise_critic' (approximation): y = r + gamma (1 - terminal) [min_k Q^W_k(s', w') - alpha_ent
-        log pi(w'|s')], no base call."""
-        return self._bellman(r, self.q_noise, torch.cat([s_next, w_next], -1), logp_next, not_terminal, generator)
+                               not_terminal: Tensor, generator: torch.Generator | None = None,
+                               nsteps: Tensor | None = None) -> Tensor:
+        """td_bootstrap='noise_critic' (approximation): y = r + gamma^nsteps (1 - terminal) [min_k Q^W_k(s', w') -
+        alpha_ent log pi(w'|s')], no base call."""
+        return self._bellman(r, self.q_noise, torch.cat([s_next, w_next], -1), logp_next, not_terminal, generator,
+                             nsteps)
 
     def _bellman(self, r: Tensor, critic: EnsembleMLP, x_next: Tensor, logp_next: Tensor, not_terminal: Tensor,
-                 generator: torch.Generator | None) -> Tensor:
-        """r + gamma (1 - terminal) V(s'), V(s') = min over the target heads of critic(x_next) - alpha_ent
-        log pi(w'|s') (the entropy term only with backup_entropy). Only the drawn heads are computed."""
+                 generator: torch.Generator | None, nsteps: Tensor | None = None) -> Tensor:
+        """r + gamma^nsteps (1 - terminal) V(s'), V(s') = min over the target heads of critic(x_next) - alpha_ent
+        log pi(w'|s') (the entropy term only with backup_entropy). Only the drawn heads are computed. A row spanning
+        n decisions (an n-step row, `lerobot_dfx.rl.nstep`: r is R^(n), s' is n decisions on) bootstraps with
+        gamma^n, as ResFiT's target; nsteps None: one decision per row."""
         v_next = critic(x_next, self._target_heads(generator)).amin(-1)
         if self.cfg.backup_entropy:
             v_next = v_next - self.log_alpha.exp() * logp_next
-        return r + self.cfg.gamma * not_terminal * v_next
+        gamma = self.cfg.gamma if nsteps is None else self.cfg.gamma ** nsteps.to(v_next.dtype)
+        return r + gamma * not_terminal * v_next
 
     @torch.no_grad()
     def bootstrap_chunks(self, s_next: Tensor, w_next: Tensor, not_terminal: Tensor, base) -> Tensor:
@@ -372,19 +380,19 @@ class DSRLNAAgent(nn.Module):
         """y of a replay batch by td_bootstrap: a' = pi_dp(s', w') with w' ~ pi_theta(s') through the base (the
         paper's), Q^W(s', w') ('noise_critic'), or the rows' kept a' ('refreshed'; a batch without them goes
         through the base, exact). The actor's pass on s' is skipped where nothing needs w' or log pi(w'|s')."""
-        r, s_next = batch["reward"], batch["next_obs"]
+        r, s_next, nsteps = batch["reward"], batch["next_obs"], batch.get("nsteps")  # nsteps: decisions per row
         not_terminal = 1.0 - batch["terminal"].float()  # time-limit truncations bootstrap
         if "a_next" in batch:  # drawn by train_round's prefetch (the actor's w' of now, through the base)
-            return self.td_target(r, s_next, batch["a_next"], batch["logp_next"], not_terminal, generator)
+            return self.td_target(r, s_next, batch["a_next"], batch["logp_next"], not_terminal, generator, nsteps)
         a_next = self._kept_chunk(batch)
         if a_next is not None and not self.cfg.backup_entropy:
-            return self.td_target(r, s_next, a_next, torch.zeros_like(r), not_terminal, generator)
+            return self.td_target(r, s_next, a_next, torch.zeros_like(r), not_terminal, generator, nsteps)
         w_next, logp_next = self.actor(s_next, generator=generator)
         if self.cfg.td_bootstrap == "noise_critic":
-            return self.td_target_noise_critic(r, s_next, w_next, logp_next, not_terminal, generator)
+            return self.td_target_noise_critic(r, s_next, w_next, logp_next, not_terminal, generator, nsteps)
         if a_next is None:
             a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
-        return self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
+        return self.td_target(r, s_next, a_next, logp_next, not_terminal, generator, nsteps)
 
     def critic_step(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None):
         """One TD step of Q^A on executed chunks (time-limit truncations bootstrap). Returns (q, loss)."""
@@ -552,7 +560,7 @@ class DSRLNAAgent(nn.Module):
             chunks = base.sample_conditioned(conds, noises).flatten(1)
             a_next, a0 = chunks[:n], chunks[n:].reshape(steps, n, chunks.shape[-1])
 
-        y = self.td_target(r, s_next, a_next, logp_next, not_terminal, generator)
+        y = self.td_target(r, s_next, a_next, logp_next, not_terminal, generator, batch.get("nsteps"))
         q = self.action_values(s, a)
         q_action_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()
         self.q_action_optim.zero_grad(set_to_none=True)
