@@ -160,6 +160,20 @@ def test_bad_rerun_config(tiny_base_dir, tmp_path, capsys):
     assert not (tmp_path / "a").exists()  # refused before anything was built
     assert main(["eval", "--rerun.mode=Save", "--episodes=1", "--output="]) == 2
     assert "rerun.mode must be one of" in capsys.readouterr().err
+    # the wait on a viewer (issue 28): 0 would drop the tail even of a viewer that is there
+    with pytest.raises(ConfigError, match=r"^timeout_s=0: must be a finite number > 0$"):
+        RerunConfig(mode="connect", timeout_s=0)
+    assert main(tiny_args(tiny_base_dir, tmp_path / "b") + ["--rerun.mode=connect", "--rerun.timeout_s=nan"]) == 2
+    assert "--rerun.timeout_s=nan: must be a finite number > 0" in capsys.readouterr().err
+    # an address rerun-sdk's connect_grpc would refuse, at the start of the run, with a traceback
+    for address in ("127.0.0.1:9876", "http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:9876/", "rerun+http://:1/proxy"):
+        with pytest.raises(ConfigError, match="must be a Rerun gRPC URL such as rerun"):
+            RerunConfig(mode="connect", address=address)
+    RerunConfig(mode="connect", address="rerun://viewer.example:443/proxy")
+    assert main(tiny_args(tiny_base_dir, tmp_path / "c") + ["--rerun.mode=connect", "--rerun.address=localhost:9876"]) == 2
+    assert ("--rerun.address='localhost:9876': must be a Rerun gRPC URL such as rerun+http://127.0.0.1:9876/proxy"
+            in capsys.readouterr().err)
+    assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
 
 
 def test_eval_saves_executed_chunks_and_episode_results(tiny_base_dir, tmp_path):

@@ -148,3 +148,21 @@ def test_a_resumed_tensorboard_log_hides_the_rows_logged_after_the_checkpoint(tm
     events = EventAccumulator(str(tmp_path / "tensorboard"))
     events.Reload()
     assert [(e.step, e.value) for e in events.Scalars("loss")] == [(0, 1.0), (24, 2.0), (48, 30.0), (72, 40.0)]
+
+
+def test_the_wandb_finish_wait_is_bounded(tiny_base_dir, tmp_path, capsys):
+    """Issue 28: `run.finish()` waits at most --wandb.finish_timeout_s (wandb's finish_timeout; its default, 0,
+    waits forever on a server that cannot be reached); 0 is refused like any bad field."""
+    import wandb
+
+    from lerobot_dfx.errors import ConfigError
+    from lerobot_dfx.rl.tracking import WandBConfig, finish_timeout
+
+    assert finish_timeout(wandb, 7.5) == {"finish_timeout": 7.5, "finish_timeout_raises": True}
+    assert wandb.Settings(**finish_timeout(wandb, 7.5)).finish_timeout == 7.5  # a setting this wandb knows
+    assert WandBConfig().finish_timeout_s > 0
+    with pytest.raises(ConfigError, match=r"^finish_timeout_s=0: must be a finite number > 0$"):
+        WandBConfig(finish_timeout_s=0)
+    assert main(tiny_args(tiny_base_dir, tmp_path / "run") + ["--wandb.finish_timeout_s=-1"]) == 2
+    assert "--wandb.finish_timeout_s=-1.0: must be a finite number > 0" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

@@ -11,6 +11,10 @@ the first values it got for those steps (a W&B run's steps only go forward).
 Neither library is imported unless enabled: they cost seconds to import, and they are an optional extra
 (`pip install 'lerobot-dfx[tracking]'`). Nothing secret is logged: W&B reads its key from `wandb login` or
 WANDB_API_KEY itself; neither is ever a config field or part of what is logged.
+
+A W&B server that cannot be reached at the end of a run never holds it: `close()` waits at most
+`--wandb.finish_timeout_s` for the upload (wandb's own finish_timeout), then warns and leaves the rest in the run's
+files for `wandb sync`. TensorBoard writes local files only.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import FieldError, non_empty, not_a_file, one_of, require
+from lerobot_dfx.validation import FieldError, non_empty, not_a_file, one_of, positive, require
 
 log = logging.getLogger(__name__)
 
@@ -55,11 +59,15 @@ class WandBConfig:
     mode: str | None = None
     # Tag the run with its algorithm, exploration, task and seed (as LeRobot tags policy, dataset, env and seed).
     add_tags: bool = True
+    # The most seconds the end of the run waits for W&B to take its last data (wandb's finish_timeout; its default,
+    # 0, waits forever); what is left stays in <run>/wandb/ for `wandb sync`. Not a LeRobot field.
+    finish_timeout_s: float = 30.0
 
     def __post_init__(self):
         if self.mode is not None:
             one_of(self, "mode", WANDB_MODES)
         non_empty(self, "project")
+        positive(self, "finish_timeout_s")  # 0 is wandb's "wait forever"
         require(self, "project", len(self.project) <= 128 and not set(self.project) & set(PROJECT_RESERVED),
                 f"a W&B project name: at most 128 characters, none of {PROJECT_RESERVED}")
         if self.entity is not None:
@@ -129,11 +137,25 @@ class Trackers:
 
     def close(self, failed: bool = False) -> None:
         if self.wandb is not None:
-            self.wandb.finish(exit_code=1 if failed else 0)
-            self.wandb = None
+            run, self.wandb = self.wandb, None
+            try:
+                run.finish(exit_code=1 if failed else 0)
+            except TimeoutError:  # finish_timeout_raises: wandb's own notice is silenced (silent=True)
+                log.warning("W&B: run %s did not finish uploading within %g s; upload the rest with `wandb sync %s`",
+                            run.id, run.settings.finish_timeout, Path(run.dir).parent)
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+
+
+def finish_timeout(wandb, seconds: float) -> dict:
+    """wandb.Settings bounding run.finish(): a server gone at the end of the run holds it that long, not forever.
+    An older wandb has no such setting (its Settings refuse unknown fields; 0.27.2 has it): finish waits as before."""
+    if "finish_timeout" not in wandb.Settings.model_fields:
+        log.warning("W&B: wandb %s has no finish_timeout setting: a server that cannot be reached at the end of the "
+                    "run can hold it (a newer wandb bounds that wait)", wandb.__version__)
+        return {}
+    return {"finish_timeout": seconds, "finish_timeout_raises": True}
 
 
 def start_wandb(cfg: WandBConfig, run_dir: Path, run_config: dict, *, name: str, tags: list[str],
@@ -148,7 +170,7 @@ def start_wandb(cfg: WandBConfig, run_dir: Path, run_config: dict, *, name: str,
             tags=[t[:TAG_LENGTH] for t in tags] if cfg.add_tags else None, dir=str(run_dir), config=run_config,
             job_type="finetune", resume="allow" if (resumed or run_id) else None, mode=cfg.mode, save_code=False,
             # console='off': no wrapping of the process's stdout/stderr (tqdm's bars, the CLI's own output)
-            settings=wandb.Settings(silent=True, console="off"),
+            settings=wandb.Settings(silent=True, console="off", **finish_timeout(wandb, cfg.finish_timeout_s)),
         )
     except wandb.errors.Error as err:  # no login, an unknown entity, no network: one line, not wandb's traceback
         raise ConfigError(f"--wandb: W&B could not start the run ({err}); log in (`wandb login` or WANDB_API_KEY), "

@@ -20,22 +20,46 @@ Entity layout (n: fleet agent, m: candidate; BC-SR candidates are the first p):
 Scalars are buffered and sent as columns every `flush_s` seconds (one call per entity, not one per value): Rerun's
 per-call cost, not the data, is what slows collection down. Nothing is imported or initialised when mode='off':
 every method returns at once.
+
+A viewer that cannot be reached never stops a run: mode='connect' checks the address at the start and gives the
+connection `timeout_s` (nothing answering: a warning, and the run goes on without the stream), and `close()` gives
+the viewer `timeout_s` to take the stream's tail (then a warning: the tail may be lost). rerun-sdk 0.41 would
+otherwise wait forever: its gRPC client gives up on an address it could not reach within 5 s yet keeps queueing,
+blocks logging once its queue is full, and its connect / flush / disconnect / at-exit shutdown can wait on a
+viewer that takes the TCP connection but never answers.
 """
 
 from __future__ import annotations
 
+import atexit
+import logging
+import socket
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
-from lerobot_dfx.validation import FieldError, at_least, non_empty, non_negative, not_a_folder, recheck
+from lerobot_dfx.validation import (
+    FieldError,
+    at_least,
+    non_empty,
+    non_negative,
+    not_a_folder,
+    positive,
+    recheck,
+    require,
+)
+
+log = logging.getLogger(__name__)
 
 MODES = ("off", "spawn", "connect", "save")
 TERMS = ("v", "d", "v_bar", "d_bar", "e")
 DEFAULT_ADDRESS = "rerun+http://127.0.0.1:9876/proxy"  # Rerun's local gRPC proxy (what `rerun` listens on)
+GRPC_SCHEMES = ("rerun", "rerun+http", "rerun+https")  # what rerun-sdk's connect_grpc accepts (path: /proxy)
 TIMELINE = "env_steps"
 
 # How an env action moves the end effector in one control step, per task family (for drawing candidate paths):
@@ -55,6 +79,29 @@ TRAIN_OFF_SCALE = ("decisions", "train_episodes", "updates", "wall_s", "norm_set
                      for key in ("env_faults", "success_lo", "success_hi", "return")])
 # M of the blueprint when the caller does not say (ExplorationConfig's default).
 DEFAULT_CANDIDATES = 3
+
+
+def _grpc_url(address: str) -> bool:
+    """rerun-sdk's rule for a connect_grpc URL (else it raises at the start of the run)."""
+    try:
+        url = urlsplit(address)
+        url.port  # noqa: B018 (raises ValueError on a bad port)
+    except ValueError:
+        return False
+    return url.scheme in GRPC_SCHEMES and bool(url.hostname) and url.path == "/proxy"
+
+
+def unreachable(address: str, timeout: float) -> str | None:
+    """Why nothing answers at a viewer's gRPC address (connection refused, timed out, unknown host), or None: a TCP
+    connection was made (or the URL names no port: rerun's own default is not guessed here)."""
+    url = urlsplit(address)
+    if url.port is None:
+        return None
+    try:
+        socket.create_connection((url.hostname, url.port), timeout=timeout).close()
+    except OSError as err:
+        return str(err) or type(err).__name__
+    return None
 
 
 def _host(x):
@@ -79,6 +126,10 @@ class RerunConfig:
     # Scalars (scores, chosen candidates, executed actions) are buffered and sent in columns every this many
     # seconds (and at the end): one Rerun call per entity instead of one per value. 0: at every logged round.
     flush_s: float = 2.0
+    # The most seconds the stream waits on a viewer ('connect', 'spawn'): for `address` to answer at the start
+    # ('connect'; else a warning and the run goes on without the stream) and for the viewer to take the stream's
+    # tail at the end (else a warning: the tail may be lost). A file ('save') is always written to its end.
+    timeout_s: float = 5.0
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -88,8 +139,10 @@ class RerunConfig:
             raise FieldError("every", self.every, "an integer >= 1", text=f"every must be >= 1, got {self.every}")
         at_least(self, "max_agents", 0)  # 0: all agents
         non_negative(self, "flush_s")
+        positive(self, "timeout_s")  # 0 would drop the tail even of a viewer that is there
         if self.mode == "connect":
             non_empty(self, "address")
+            require(self, "address", _grpc_url(self.address), "a Rerun gRPC URL such as " + DEFAULT_ADDRESS)
         not_a_folder(self, "path")
 
     def validate(self) -> None:
@@ -223,6 +276,9 @@ class RerunStream:
         self._pending: dict[str, tuple[list, list]] = {}  # entity -> (env_steps, values) not yet sent
         self._last_flush = time.monotonic()
         self._layout: dict[int, tuple] = {}  # agent -> last TwoRoute layout drawn (goal, doors)
+        if self.enabled and cfg.mode == "connect" and (why := unreachable(cfg.address, cfg.timeout_s)) is not None:
+            # rerun-sdk would wait 5 s, give up on the address for good, then block the run once its queue is full
+            self._off(why)
         if not self.enabled:
             return
         import rerun as rr  # only here: mode='off' never imports Rerun
@@ -242,9 +298,22 @@ class RerunStream:
             self.rec.save(self.path, default_blueprint=blueprint)
         elif cfg.mode == "spawn":
             self.rec.spawn(default_blueprint=blueprint)
-        else:
-            self.rec.connect_grpc(cfg.address, default_blueprint=blueprint)
+        elif not self._connect(blueprint):
+            return
         self._log_static()
+
+    def _connect(self, blueprint) -> bool:
+        """connect_grpc, given `timeout_s`: False (a warning; the stream is off) if it did not return by then."""
+        rec, address = self.rec, self.cfg.address
+        done, err = _bounded(lambda: rec.connect_grpc(address, default_blueprint=blueprint), self.cfg.timeout_s)
+        if not done or err is not None:
+            self._off(err or f"it took the connection but did not answer within {self.cfg.timeout_s:g} s")
+        return self.enabled
+
+    def _off(self, why) -> None:
+        log.warning("Rerun: no viewer answers at %s (%s); the run goes on without its Rerun stream. Start the viewer "
+                    "first (`rerun`), or keep the stream in a file with --rerun.mode=save", self.cfg.address, why)
+        self.enabled, self.rec = False, None
 
     # ---- layout -------------------------------------------------------------------------------------------------
     def blueprint(self):
@@ -338,14 +407,16 @@ class RerunStream:
 
     def flush(self) -> None:
         """Send the buffered scalars, one column per entity."""
-        if self.rec is None:
-            return
-        rr = self.rr
-        for entity, (times, values) in self._pending.items():
-            self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, sequence=np.asarray(times, dtype=np.int64))],
-                                  columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+        if self.rec is not None:
+            self._send(self.rec, self._pending)
         self._pending = {}
         self._last_flush = time.monotonic()
+
+    def _send(self, rec, pending: dict[str, tuple[list, list]]) -> None:
+        rr = self.rr
+        for entity, (times, values) in pending.items():
+            rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, sequence=np.asarray(times, dtype=np.int64))],
+                             columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
 
     def _log_candidates(self, prefix, chunks: np.ndarray, chosen: int, is_bcsr, state, env_state, e,
                         agent: int) -> None:
@@ -468,12 +539,36 @@ class RerunStream:
                 f"{r.length} steps", level="INFO" if r.success else "WARN"))
 
     def close(self) -> None:
-        if self.rec is not None:
+        """Send what is buffered and end the recording: a file is written to its end; a viewer gets `timeout_s`."""
+        if self.rec is None:
+            return
+        if self.cfg.mode == "save":  # a file takes it all; disconnect writes the footer
             self.flush()
             self.rec.flush()
             self.rec.disconnect()
-            self.rec = None
-            self.enabled = False
+        else:
+            self._close_viewer()
+        self.rec = None
+        self.enabled = False
+
+    def _close_viewer(self) -> None:
+        """Hand the stream's tail to the viewer, given `timeout_s`; a warning if it did not take it by then."""
+        rec, pending, timeout = self.rec, self._pending, self.cfg.timeout_s
+        self._pending = {}
+
+        def drain():
+            self._send(rec, pending)
+            try:
+                rec.flush()  # no timeout_sec (rerun-sdk >= 0.26 only): _bounded is the bound
+            finally:
+                rec.disconnect()
+
+        done, err = _bounded(drain, timeout)
+        if not done or err is not None:
+            where = self.cfg.address if self.cfg.mode == "connect" else "the viewer it spawned"
+            log.warning("Rerun: the viewer at %s did not take the end of the stream within %g s (%s); its last "
+                        "data may be missing there (--rerun.mode=save keeps a whole stream in an .rrd file)", where,
+                        timeout, err or "no answer")
 
 
 class _LoggingPolicy:
@@ -525,6 +620,44 @@ def attach_collector(stream: RerunStream, collector) -> None:
 
     collector.on_decision = on_decision
     collector.on_step = on_step
+
+
+_LEFT_BEHIND: list[threading.Thread] = []  # rerun-sdk calls given up on, maybe still waiting on their viewer
+
+
+def _bounded(call, timeout: float) -> tuple[bool, RuntimeError | None]:
+    """Run a rerun-sdk call that may wait on a viewer in a daemon thread, for at most `timeout` s: (whether it
+    returned, the RuntimeError it raised: rerun's gRPC client gave up on the viewer). Such a call cannot be
+    interrupted: one still waiting is left behind, holding its recording."""
+    errors: list[RuntimeError] = []
+
+    def run():
+        try:
+            call()
+        except RuntimeError as err:
+            errors.append(err)
+
+    worker = threading.Thread(target=run, name="rerun-wait", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if waiting := worker.is_alive():
+        _leave_behind(worker)
+    return not waiting, (errors[0] if errors else None)
+
+
+def _leave_behind(worker: threading.Thread) -> None:
+    """rerun-sdk's at-exit shutdown waits on every sink, on a stuck one forever: skip it at exit while a given-up
+    call still waits (registered after Rerun's own hook, which atexit then runs later)."""
+    if not _LEFT_BEHIND:
+        atexit.register(_skip_rerun_shutdown_if_stuck)
+    _LEFT_BEHIND.append(worker)
+
+
+def _skip_rerun_shutdown_if_stuck() -> None:
+    if any(worker.is_alive() for worker in _LEFT_BEHIND):
+        import rerun
+
+        rerun.unregister_shutdown()
 
 
 def _shade(color, c: int, m: int) -> tuple[int, int, int]:
