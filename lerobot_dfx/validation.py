@@ -19,6 +19,8 @@ A config changed after it was made (`cfg.lr = 0`) is not re-checked by Python; `
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -114,18 +116,51 @@ def one_of(obj, name: str, allowed: Iterable) -> None:
         raise FieldError(name, value, "one of " + ", ".join(repr(a) for a in allowed))
 
 
-def not_a_file(obj, name: str) -> None:
-    """An output folder path that is not an existing file (empty: unset)."""
-    value = getattr(obj, name)
-    if value and Path(value).expanduser().is_file():
-        raise FieldError(name, value, "a folder to write into, not an existing file")
+def unwritable(folder: str | Path) -> str | None:
+    """Why `folder` cannot be created (or written into, if it exists), or None when it can. Asks the OS, by
+    creating and removing an empty probe folder in the nearest existing ancestor: only the OS knows read-only
+    mounts, virtual file systems (/proc, /sys) and permissions (os.access knows no mounts and says yes to root)."""
+    ancestor = Path(folder).expanduser()
+    while not (ancestor.exists() or ancestor.is_symlink()) and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"{ancestor} is {'a file' if ancestor.is_file() else 'not a folder'}"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".lerobot-dfx-write-check-", dir=ancestor))
+    except OSError as err:
+        return f"nothing can be created in {os.path.abspath(ancestor)} ({err.strerror})"
+    return None
 
 
-def not_a_folder(obj, name: str) -> None:
-    """An output file path that is not an existing folder (empty: unset)."""
+def output_folder(obj, name: str, path: str | Path | None = None) -> None:
+    """An output folder (the field's value, or `path` derived from it; empty: unset) that is not an existing file
+    and can be created and written into: refused now, before anything is computed or written."""
     value = getattr(obj, name)
-    if value and Path(value).expanduser().is_dir():
+    path = value if path is None else str(path)
+    if not path:
+        return
+    if Path(path).expanduser().is_file():
+        raise FieldError(name, path, "a folder to write into, not an existing file")
+    if (why := unwritable(path)) is not None:
+        raise FieldError(name, path, f"a folder that can be created and written into; {why}")
+
+
+def output_file(obj, name: str) -> None:
+    """An output file path (empty: unset) that is not an existing folder and can be written (its folder created)."""
+    value = getattr(obj, name)
+    if not value:
+        return
+    path = Path(value).expanduser()
+    if path.is_dir():
         raise FieldError(name, value, "a file to write, not an existing folder")
+    if path.is_file() and not os.access(path, os.W_OK):
+        raise FieldError(name, value, "a file that can be written; this one is read-only")
+    if (why := unwritable(path.parent)) is not None:
+        raise FieldError(name, value, f"a file that can be written; {why}")
+
+
+# The older names, for the configs that still call them.
+not_a_file, not_a_folder = output_folder, output_file
 
 
 def existing_file(obj, name: str, what: str = "file") -> None:
@@ -134,6 +169,62 @@ def existing_file(obj, name: str, what: str = "file") -> None:
     if value and not Path(value).expanduser().is_file():
         state = "a folder" if Path(value).expanduser().is_dir() else "missing"
         raise FieldError(name, value, f"an existing {what} (this path is {state})")
+
+
+def _parse_config(path: Path):
+    """JSON for a .json file, YAML otherwise (YAML reads JSON too)."""
+    import json
+
+    import yaml
+
+    text = path.read_text(encoding="utf-8")
+    return json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+
+
+def _syntax_problem(err: Exception) -> str:
+    """What a YAML / JSON parser objected to, in one line (draccus wraps its parser's error: unwrap it)."""
+    import json
+
+    import yaml
+
+    cause = err.__cause__ if err.__cause__ is not None and not isinstance(err, json.JSONDecodeError | yaml.YAMLError) \
+        else err
+    if isinstance(cause, json.JSONDecodeError):
+        return f"not valid JSON ({cause.msg}, line {cause.lineno} column {cause.colno})"
+    if isinstance(cause, yaml.YAMLError):
+        mark = getattr(cause, "problem_mark", None)
+        where = f", line {mark.line + 1}" if mark is not None else ""
+        return f"not valid YAML ({getattr(cause, 'problem', None) or cause}{where})"
+    return f"not valid ({type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''})"
+
+
+def config_mapping(path: str | Path, keys: Iterable[str], what: str = "", load=None) -> dict:
+    """The mapping a config file (YAML, or JSON for .json) holds, or one ConfigError naming the file: missing, a
+    folder, unreadable, not UTF-8 text, not valid YAML / JSON, or not a mapping (a list, a scalar, an empty file).
+    `keys`: the fields the mapping may hold (named in the error); `what`: the file's role ("config file");
+    `load(path)`: another parser (draccus's, for --config_path)."""
+    path = Path(path).expanduser()
+    where = f"{what} {path}" if what else str(path)
+    if not path.exists():
+        raise ConfigError(f"{where} does not exist; expected an existing YAML or JSON file")
+    if path.is_dir():
+        raise ConfigError(f"{where} is a folder; expected a YAML or JSON file")
+    try:
+        data = (load or _parse_config)(path)
+    except OSError as err:
+        raise ConfigError(f"{where} cannot be read ({err.strerror or err})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{where} is not a text file ({err.reason} at byte {err.start})") from None
+    except Exception as err:  # the parsers' syntax errors have many types
+        if isinstance(err.__cause__, UnicodeDecodeError):
+            raise ConfigError(f"{where} is not a text file ({err.__cause__.reason})") from None
+        raise ConfigError(f"{where}: {_syntax_problem(err)}") from None
+    keys = list(keys)
+    expected = f"expected a mapping with keys {', '.join(keys[:8])}{', ...' if len(keys) > 8 else ''}"
+    if not isinstance(data, dict):
+        got = "an empty file" if data is None else type(data).__name__
+        raise ConfigError(f"{where}: {expected}; got {got}")
+    return data
 
 
 def recheck(cfg, prefix: str = "") -> None:

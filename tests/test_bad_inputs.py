@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -114,6 +115,17 @@ FINETUNE_CONFIG_CASES = [
     ("negative_learner_threads", ["--learner_threads=-1"], [r"^--learner_threads=-1: must be an integer >= 0$"]),
     ("push_to_hub_without_repo_id", ["--push_to_hub=true"], ["--push_to_hub=true needs --repo_id=<user or org>/<name>"]),
     ("bad_rerun_mode", ["--rerun.mode=bogus"], ["rerun.mode must be one of off, spawn, connect, save", "'bogus'"]),
+    ("policy_mode_never_evaluated", ["--eval_modes=[deterministic]", "--policy_mode=stochastic"],
+     [r"^--policy_mode='stochastic': must be 'best' or one of eval_modes \['deterministic'\]: a kept policy is "
+      "chosen by its evaluations$"]),
+    ("negative_final_eval_episodes", ["--final_eval_episodes=-1"],
+     [r"^--final_eval_episodes=-1: must be an integer >= 0 or null$"]),
+    ("bad_push_policy", ["--push_policy=last"], [r"^--push_policy='last': must be one of 'best', 'final'$"]),
+    ("zero_rerun_timeout", ["--rerun.timeout_s=0"], [r"^--rerun\.timeout_s=0\.0: must be a finite number > 0$"]),
+    ("negative_wandb_finish_timeout", ["--wandb.finish_timeout_s=-1"],
+     [r"^--wandb\.finish_timeout_s=-1\.0: must be a finite number > 0$"]),
+    ("rerun_address_not_a_url", ["--rerun.mode=connect", "--rerun.address=localhost:9876"],
+     [r"^--rerun\.address='localhost:9876': must be a Rerun gRPC URL such as rerun\+http://127\.0\.0\.1:9876/proxy$"]),
 ]
 
 
@@ -668,3 +680,284 @@ def test_locomotion_demos_script_field(args, pattern, tmp_path, capsys):
     assert module.main(argv) == 2
     assert re.search(pattern, capsys.readouterr().err.strip().splitlines()[-1])
     assert snapshot(tmp_path) == before and not (tmp_path / "out").exists()
+
+
+# ---- 9. where outputs go, what config files hold, what the base allows (issue 28) ---------------------------------
+# Every output path a command writes, in three places where nothing can be created: under a regular file (anywhere),
+# in /proc (a virtual file system: Linux) and in a read-only folder (chmod; root writes there anyway: skipped as
+# root). (id, command, field, arguments, kind of output); {out} is the output path, the other placeholders are
+# existing inputs the command reads, so that only the output is wrong.
+OUTPUT_CASES = [
+    ("finetune_output_dir", FI, "output_dir", ["--output_dir={out}"], "folder"),
+    ("finetune_tensorboard_log_dir", FI, "tensorboard.log_dir", ["--tensorboard.log_dir={out}"], "folder"),
+    ("finetune_rerun_path", FI, "rerun.path", ["--rerun.mode=save", "--rerun.path={out}.rrd"], "file"),
+    ("eval_output", "eval", "output", ["--policy.path={base}", "--episodes=1", "--n_envs=1", "--output={out}.json"],
+     "file"),
+    ("pretrain_output_dir", "pretrain", "output_dir", ["--dataset.root={folder}", "--output_dir={out}"], "folder"),
+    ("demos_output_dir", "demos", "output_dir", ["--num_episodes=1", "--output_dir={out}"], "folder"),
+    ("import_robomimic_output_dir", "import-robomimic", "output_dir", ["--hdf5_path={file}", "--output_dir={out}"],
+     "folder"),
+    ("report_out", "report", "out", ["--runs={folder}", "--out={out}"], "folder"),
+    ("claims_out", "claims", "out", ["--spec={file}", "--out={out}.md"], "file"),
+    ("claims_summary_out", "claims", "summary_out", ["--spec={file}", "--out={folder}/claims.md",
+                                                     "--summary_out={out}.md"], "file"),
+    ("sweep_output_dir", "sweep", "output_dir", ["--experiment={experiment}", "--output_dir={out}"], "folder"),
+]
+UNWRITABLE_PLACES = [
+    pytest.param("under_a_file", id="under_a_file"),
+    pytest.param("proc", id="proc", marks=pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="no /proc")),
+    pytest.param("read_only", id="read_only", marks=pytest.mark.skipif(
+        not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")),
+]
+WHY = {"under_a_file": r".*a_file\.txt is a file", "proc": r"nothing can be created in /proc \(.*\)",
+       "read_only": r"nothing can be created in .*read_only \(Permission denied\)"}
+
+
+@pytest.fixture()
+def unwritable(request, tmp_path):
+    """(place, a path under it where nothing can be created); a read-only folder is made writable again after."""
+    place = request.param
+    if place == "proc":
+        yield place, Path("/proc/lerobot_dfx_test/out")
+        return
+    (tmp_path / "a_file.txt").write_text("the user's own file")
+    if place == "under_a_file":
+        yield place, tmp_path / "a_file.txt" / "out"
+        return
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        yield place, folder / "out"
+    finally:
+        folder.chmod(0o755)
+
+
+@pytest.mark.parametrize("unwritable", UNWRITABLE_PLACES, indirect=True)
+@pytest.mark.parametrize("name,command,field,args,kind", OUTPUT_CASES, ids=[c[0] for c in OUTPUT_CASES])
+def test_output_that_cannot_be_written(name, command, field, args, kind, unwritable, base_dir, tmp_path, capsys):
+    place, out = unwritable
+    (tmp_path / "a_file.txt").write_text("the user's own file")
+    user_folder(tmp_path / "a_folder")
+    values = dict(out=out, base=base_dir, file=tmp_path / "a_file.txt", folder=tmp_path / "a_folder",
+                  experiment=sorted((CONFIGS / "experiments").glob("*.yaml"))[0])
+    argv = finetune_args(base_dir, tmp_path / "run") if command == FI else [command]
+    argv += [a.format(**values) for a in args]  # the case's arguments come last: they override finetune_args'
+    path = next(a.split("=", 1)[1] for a in argv[::-1] if a.startswith(f"--{field}="))
+    allowed = "a folder that can be created and written into" if kind == "folder" else "a file that can be written"
+    before = snapshot(tmp_path)
+    expect_error(*run(capsys, argv), command, f"^--{re.escape(field)}='{re.escape(path)}': must be {allowed}; "
+                 f"{WHY[place]}$")
+    assert snapshot(tmp_path) == before and not (tmp_path / "run").exists()  # refused before anything was written
+
+
+def test_sweep_experiment_output_dir_that_cannot_be_created(tmp_path, capsys):
+    (tmp_path / "a_file.txt").write_text("the user's own file")
+    experiment = tmp_path / "exp.yaml"
+    experiment.write_text(f"output_dir: {tmp_path / 'a_file.txt' / 'sweep'}\ntasks: [two_route]\npresets: [vanilla]\n"
+                          "seeds: [0]\n")
+    before = snapshot(tmp_path)
+    expect_error(*run(capsys, ["sweep", f"--experiment={experiment}", "--jobs=1"]), "sweep",
+                 r"^.*exp\.yaml: output_dir='.*a_file\.txt/sweep': must be a folder that can be created and written "
+                 r"into; .*a_file\.txt is a file \(or pass --output_dir=<another folder>\)$")
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_claims_results_folder_that_cannot_be_written(tmp_path, capsys):
+    results = tmp_path / "results"
+    (results / "runs").mkdir(parents=True)
+    spec = tmp_path / "claims.yaml"
+    spec.write_text(f"results: [{results}]\nclaims: [{{name: x, method: a, baseline: b}}]\n")
+    results.chmod(0o555)
+    try:
+        expect_error(*run(capsys, ["claims", f"--spec={spec}", f"--out={tmp_path / 'claims.md'}"]), "claims",
+                     r"claims\.yaml: results folder .*results cannot be written, so its report cannot be re-run "
+                     r"\(nothing can be created in .*results \(Permission denied\)\); pass --rerun_reports=false")
+    finally:
+        results.chmod(0o755)
+    assert not (tmp_path / "claims.md").exists()
+
+
+# Every --config_path file (any command: one parser reads them) that parses but is not a mapping of the config's
+# fields, or is not valid / readable. (id, command, file name, content (None: a folder), patterns); {file}: its path.
+CONFIG_FILE_CASES = [
+    ("a_list", "eval", "eval.yaml", "- 1\n- 2\n",
+     [r"^config file .*eval\.yaml: expected a mapping with keys policy, task, env_kwargs, .*, \.\.\.; got list$"]),
+    ("a_scalar", "eval", "eval.yaml", "3\n", [r"^config file .*eval\.yaml: expected a mapping with keys .*; got int$"]),
+    ("empty", "eval", "eval.yaml", "", [r"^config file .*eval\.yaml: expected a mapping .*; got an empty file$"]),
+    ("unknown_key", "eval", "eval.yaml", "episodez: 3\n",
+     [r"^config file .*eval\.yaml: unknown field\(s\) episodez; EvalConfig has policy, task, env_kwargs, episodes"]),
+    ("unknown_nested_key", "eval", "eval.yaml", "policy:\n  pth: x\n",
+     [r"^config file .*eval\.yaml: policy: unknown field\(s\) pth; PolicyRef has path, revision$"]),
+    ("wrong_type", "eval", "eval.yaml", "episodes: many\n",
+     [r"^config file .*eval\.yaml: episodes: Couldn't parse 'many' into an int$"]),
+    ("nested_config_not_a_mapping", "eval", "eval.yaml", "policy: 3\n",
+     [r"^config file .*eval\.yaml: policy: got 3; expected a mapping of PolicyRef fields \(path, revision\)$"]),
+    ("value_out_of_range", "eval", "eval.yaml", "episodes: 0\n",
+     [r"^--episodes=0: must be an integer >= 1 \(set in config file .*eval\.yaml\)$"]),
+    ("invalid_yaml", "eval", "eval.yaml", "episodes: [1\n",
+     [r"^config file .*eval\.yaml: not valid YAML \(expected ',' or '\]', but got '<stream end>', line 2\)$"]),
+    ("invalid_json", "eval", "eval.json", '{"episodes": 2',
+     [r"^config file .*eval\.json: not valid JSON \(Expecting ',' delimiter, line 1 column 15\)$"]),
+    ("not_text", "eval", "eval.yaml", b"\xff\xfe\x00 binary", [r"^config file .*eval\.yaml is not a text file"]),
+    ("a_folder", "eval", "eval.yaml", None, [r"^config file .*eval\.yaml is a folder; expected a YAML or JSON file$"]),
+    ("unknown_algorithm_type", FI, "finetune.yaml", "algorithm:\n  type: ppo\n",
+     [r"^config file .*finetune\.yaml: algorithm: unknown type 'ppo'; choose from 'dsrl', 'resfit'$"]),
+    ("unknown_algorithm_field", FI, "finetune.yaml", "algorithm:\n  hiden: 3\n",
+     [r"^config file .*finetune\.yaml: algorithm: unknown field\(s\) hiden; DSRLConfig has hidden, layers, "]),
+    ("choice_config_not_a_mapping", FI, "finetune.yaml", "exploration: maxq\n",
+     [r"^config file .*finetune\.yaml: exploration: got maxq; expected a mapping of ExplorationConfig fields "
+      r"\(type, m, p, "]),
+    ("env_kwargs_not_a_mapping", FI, "finetune.yaml", "env_kwargs: 5\n",
+     [r"^config file .*finetune\.yaml: env_kwargs: got 5; expected a dict\[str, Any\]$"]),
+]
+
+
+@pytest.mark.parametrize("name,command,file_name,content,patterns", CONFIG_FILE_CASES,
+                         ids=[c[0] for c in CONFIG_FILE_CASES])
+def test_config_file_that_is_not_a_mapping_of_fields(name, command, file_name, content, patterns, base_dir, tmp_path,
+                                                     capsys):
+    path = tmp_path / file_name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    # every other input on the command line, except the fields the file sets (the command line would override them)
+    argv = [a for a in finetune_args(base_dir, tmp_path / "run") if not a.startswith("--env_kwargs")] \
+        if command == FI else ["eval", f"--policy.path={base_dir}", "--n_envs=1", "--output="]
+    before = snapshot(tmp_path)
+    expect_error(*run(capsys, [*argv, f"--config_path={path}"]), command, *patterns)
+    assert snapshot(tmp_path) == before and not (tmp_path / "run").exists()
+
+
+# The sweep's experiment YAML and the claims spec: the same file checks, then each key's type. (id, command, content,
+# pattern); the sweep runs with --dry_run=true, so a case that got through would still launch nothing.
+SPEC_FILE_CASES = [
+    ("experiment_a_list", "sweep", "- two_route\n",
+     r"^experiment .*spec\.yaml: expected a mapping with keys common, description, name, output_dir, presets, seeds, "
+     r"tasks, variants; got list$"),
+    ("experiment_empty", "sweep", "", r"^experiment .*spec\.yaml: expected a mapping .*; got an empty file$"),
+    ("experiment_invalid_yaml", "sweep", "tasks: [two_route\n", r"^experiment .*spec\.yaml: not valid YAML \("),
+    ("experiment_seeds_not_integers", "sweep", "tasks: [two_route]\npresets: [vanilla]\nseeds: [a]\n",
+     r"^.*spec\.yaml: seeds=\['a'\]: must be a list of integers >= 0$"),
+    ("experiment_presets_not_a_list", "sweep", "tasks: [two_route]\npresets: vanilla\nseeds: [0]\n",
+     r"^.*spec\.yaml: presets='vanilla': must be a list of exploration presets, e\.g\. \[dfexpense, vanilla\]$"),
+    ("experiment_common_not_a_mapping", "sweep", "tasks: [two_route]\npresets: [vanilla]\nseeds: [0]\ncommon: [1]\n",
+     r"^.*spec\.yaml: common=\[1\]: must be a mapping of finetune fields$"),
+    ("experiment_task_fields_not_a_mapping", "sweep", "tasks: {two_route: 3}\npresets: [vanilla]\nseeds: [0]\n",
+     r"^.*spec\.yaml: tasks=\{'two_route': 3\}: must be a list of task names, or a mapping of task name -> finetune "
+     r"fields for that task$"),
+    ("claims_empty", "claims", "",
+     r"^.*spec\.yaml: expected a mapping with keys results, claims, min_seeds, threshold; got an empty file$"),
+    ("claims_not_text", "claims", b"\xff\xfe\x00", r"^.*spec\.yaml is not a text file"),
+    ("claims_threshold_not_a_number", "claims", "results: [a]\nclaims: [{name: x, method: a, baseline: b}]\n"
+     "threshold: high\n", r"^.*spec\.yaml: threshold='high': must be a number in \(0, 1\]$"),
+]
+
+
+@pytest.mark.parametrize("name,command,content,pattern", SPEC_FILE_CASES, ids=[c[0] for c in SPEC_FILE_CASES])
+def test_experiment_and_claims_file_content(name, command, content, pattern, tmp_path, capsys):
+    path = tmp_path / "spec.yaml"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    argv = [f"--experiment={path}", "--dry_run=true"] if command == "sweep" else [
+        f"--spec={path}", f"--out={tmp_path / 'claims.md'}"]
+    before = snapshot(tmp_path)
+    expect_error(*run(capsys, [command, *argv]), command, pattern)
+    assert snapshot(tmp_path) == before
+
+
+def test_checkpoint_config_that_is_not_a_mapping(base_dir, tmp_path, capsys):
+    bad = tmp_path / "list_config"
+    shutil.copytree(base_dir, bad)
+    (bad / "config.json").write_text("[1, 2]")
+    before = snapshot(bad)
+    expect_error(*run(capsys, ["eval", f"--policy.path={bad}", *EVAL]), "eval",
+                 r"^.*list_config/config\.json holds a list, not a mapping of policy config fields \(type, "
+                 r"input_features, \.\.\.\); the checkpoint is corrupted$")
+    assert snapshot(bad) == before
+
+
+def test_truncated_hdf5_file(tmp_path, capsys):
+    import h5py
+
+    whole, cut = tmp_path / "whole.hdf5", tmp_path / "low_dim.hdf5"
+    with h5py.File(whole, "w") as f:
+        f.create_group("data").create_group("demo_0").create_dataset("actions", data=np.zeros((2000, 7)))
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])  # a copy cut short
+    before = snapshot(tmp_path)
+    expect_error(*run(capsys, ["import-robomimic", f"--hdf5_path={cut}", f"--output_dir={tmp_path / 'o'}"]),
+                 "import-robomimic", r"^.*low_dim\.hdf5 cannot be read as HDF5 \(Unable to .*truncated file.*\); "
+                 r"expected a complete robomimic low_dim\.hdf5 file$")
+    assert snapshot(tmp_path) == before and not (tmp_path / "o").exists()
+
+
+# Values that depend on the base, checked when it is loaded: before any env, run folder or training. The tiny base
+# is DDIM with num_train_timesteps = 20, horizon 8, n_obs_steps 2.
+MORE_STEPS = r"^--num_inference_steps=21: must be <= the base's num_train_timesteps = 20 \(DDIM takes at most one " \
+             r"step per training timestep\)$"
+
+
+@pytest.mark.parametrize("command", ["eval", "eval_of_a_run", FI])
+def test_more_inference_steps_than_the_base_schedule_has(command, base_dir, run_dir, tmp_path, capsys):
+    if command == FI:
+        argv = finetune_args(base_dir, tmp_path / "run", "--num_inference_steps=21")
+    else:
+        argv = ["eval", f"--policy.path={run_dir if command == 'eval_of_a_run' else base_dir}", "--num_inference_steps=21",
+                *EVAL]
+    expect_error(*run(capsys, argv), FI if command == FI else "eval", MORE_STEPS)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("key,value,pattern", [
+    ("num_inference_steps", 99, r"^.*bad_base/config\.json has num_inference_steps=99, outside \[1, num_train_timesteps "
+                                r"= 20\] \(DDIM\); pass --num_inference_steps=<1\.\.20> or fix the checkpoint's config$"),
+    ("n_action_steps", 8, r"^.*bad_base/config\.json has n_action_steps=8, outside \[1, horizon - n_obs_steps \+ 1 = "
+                          r"7\]: the chunk would run past the predicted actions; the checkpoint's config is corrupted$"),
+], ids=["own_inference_steps_beyond_the_schedule", "chunk_longer_than_the_horizon"])
+def test_checkpoint_values_the_base_cannot_run(key, value, pattern, base_dir, tmp_path, capsys):
+    bad = tmp_path / "bad_base"
+    shutil.copytree(base_dir, bad)
+    config = json.loads((bad / "config.json").read_text())
+    (bad / "config.json").write_text(json.dumps({**config, key: value}))
+    argv = ["eval", f"--policy.path={bad}", "--episodes=1", "--n_envs=1", "--output="]  # the checkpoint's own steps
+    expect_error(*run(capsys, argv), "eval", pattern)
+
+
+def test_the_inference_step_limit_is_the_samplers():
+    # DDIM: at most num_train_timesteps (diffusers' DDIMScheduler.set_timesteps refuses more); the flow policy's Euler
+    # integration takes any number of steps, more than its num_train_timesteps too.
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    from lerobot_dfx.errors import ConfigError
+    from lerobot_dfx.policies.flow import FlowMatchingConfig
+    from lerobot_dfx.policies.frozen_base import check_inference_steps
+
+    flow, ddim = FlowMatchingConfig(), DiffusionConfig(num_train_timesteps=20)
+    check_inference_steps(flow.num_train_timesteps + 50, flow)
+    check_inference_steps(20, ddim)
+    with pytest.raises(ConfigError, match=r"^--num_inference_steps=21: must be <= the base's num_train_timesteps = 20"):
+        check_inference_steps(21, ddim)
+
+
+# ---- export: a policy folder from a training checkpoint ----------------------------------------------------------
+def test_export_of_a_folder_that_is_no_checkpoint(tmp_path, capsys):
+    folder = user_folder(tmp_path / "notes")
+    expect_error(*run(capsys, ["export", f"--checkpoint={folder}", f"--output_dir={tmp_path / 'out'}"]), "export",
+                 "is neither a training checkpoint .* nor a run folder with checkpoints/", "checkpoints/last")
+    assert not (tmp_path / "out").exists()
+
+
+def test_export_of_a_checkpoint_outside_its_run_folder(run_dir, tmp_path, capsys):
+    moved = tmp_path / "step"
+    shutil.copytree(run_dir / "checkpoints" / "last", moved)
+    expect_error(*run(capsys, ["export", f"--checkpoint={moved}", f"--output_dir={tmp_path / 'out'}"]), "export",
+                 "no run_config.json above .*: export needs the checkpoint inside its finetune run folder")
+
+
+def test_export_into_an_existing_folder(run_dir, tmp_path, capsys):
+    out = user_folder(tmp_path / "mine")
+    before = snapshot(out)
+    expect_error(*run(capsys, ["export", f"--checkpoint={run_dir}", f"--output_dir={out}"]), "export",
+                 "already exists; pass --overwrite=true to replace it or choose another")
+    assert snapshot(out) == before

@@ -201,7 +201,8 @@ def test_keep_prunes_old_checkpoints_and_only_safetensors_and_json_are_written(t
     for step in (10, 20, 30, 40):
         save_checkpoint(tmp_path, step, state, keep=2)
     root = tmp_path / "checkpoints"
-    assert sorted(p.name for p in root.iterdir()) == ["latest.json", "step_000000030", "step_000000040"]
+    assert sorted(p.name for p in root.iterdir()) == ["last", "latest.json", "step_000000030", "step_000000040"]
+    assert (root / "last").is_symlink() and (root / "last").resolve() == (root / "step_000000040").resolve()
     files = [p for p in root.rglob("*") if p.is_file()]
     assert {p.suffix for p in files} == {".safetensors", ".json"}  # no pickle anywhere
     assert sorted(p.name for p in (root / "step_000000040").iterdir()) == ["state.json", "state.safetensors"]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from dataclasses import dataclass, field
 
 import pytest
@@ -139,3 +141,48 @@ def test_without_a_display_the_cli_renders_offscreen_unless_the_user_chose(monke
     monkeypatch.setenv("DISPLAY", ":0")
     headless_rendering_default()
     assert "MUJOCO_GL" not in os.environ
+
+
+# The console of a command: robosuite's warnings, the datasets library's progress bars and other libraries' INFO
+# lines only with --verbose, silenced at their sources and only while the command runs.
+ROBOSUITE_NOISE = ("No private macro file found", "Could not import robosuite_models", "mink-based whole-body IK",
+                   'The config has defined for the controller "left"', "Loading controller configuration")
+
+
+@pytest.mark.parametrize("verbose", [False, True], ids=["quiet", "verbose"])
+def test_robosuite_warnings_only_with_verbose(verbose, tiny_base_dir, tmp_path):
+    # A fresh process, so that robosuite is imported (and warns) inside the command. eval makes the envs (quiet: 2,
+    # in subprocesses), then stops on the two_route base's features, before any episode.
+    args = [sys.executable, "-m", "lerobot_dfx", *(["--verbose"] if verbose else []), "eval",
+            f"--policy.path={tiny_base_dir}", "--task=robomimic_lift", "--episodes=2",
+            f"--n_envs={1 if verbose else 2}", "--output="]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and lines, proc.stderr
+    assert lines[-1].startswith("lerobot-dfx eval: error: the base policy does not fit this env"), proc.stderr
+    if verbose:
+        assert all(text in proc.stderr for text in ROBOSUITE_NOISE), proc.stderr
+    else:
+        assert lines == lines[-1:], proc.stderr  # the one-line error, nothing else
+
+
+@pytest.mark.skipif("HF_DATASETS_DISABLE_PROGRESS_BARS" in os.environ, reason="the user chose datasets' bars")
+def test_datasets_progress_bars_only_with_verbose(tmp_path, capsys):
+    import datasets
+
+    from lerobot_dfx.cli import console_is_quiet
+
+    assert main(["demos", "--num_episodes=1", f"--output_dir={tmp_path / 'quiet'}"]) == 0
+    quiet = capsys.readouterr().err
+    assert main(["--verbose", "demos", "--num_episodes=1", f"--output_dir={tmp_path / 'verbose'}"]) == 0
+    verbose = capsys.readouterr().err
+    assert "Map:" not in quiet and "demos two_route" in quiet  # lerobot-dfx's own progress bar stays
+    assert "Map:" in verbose
+    # after a command, as they were: lerobot_dfx used as a library is not silenced
+    assert not datasets.utils.are_progress_bars_disabled() and not console_is_quiet()
+
+
+def test_verbose_is_a_flag_of_every_command(capsys):
+    assert main(["--verbose"]) == 0 and "usage: lerobot-dfx [--verbose] <command>" in capsys.readouterr().out
+    assert main(["eval", "--verbose", "--episodes=0", "--output="]) == 2  # taken out before the command's own parser
+    assert capsys.readouterr().err.strip() == "lerobot-dfx eval: error: --episodes=0: must be an integer >= 1"

@@ -64,20 +64,27 @@ def test_finetune_evaluates_both_modes_and_saves_the_better_one(tiny_base_dir, t
     assert card.data.library_name == "lerobot" and "dsrl" in card.data.tags and "two_route" in card.data.tags
     results = {r.metric_name.split(" ")[0]: r.metric_value for r in card.data.eval_results}
     assert results == {m: final[f"eval_{m}_success_rate"] for m in ("stochastic", "deterministic")}
-    assert "lerobot-dfx finetune --base.path=" in card.text and "--exploration.type=dfexpense" in card.text
+    assert "lerobot-dfx finetune --config_path=train_config.json" in card.text
+    assert json.loads((out / "train_config.json").read_text())["exploration"]["type"] == "dfexpense"
     capsys.readouterr()
     assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", "--output=",
                  "--policy_mode=deterministic"]) == 0
     assert "(deterministic policy)" in capsys.readouterr().out
 
 
-def test_one_eval_mode_and_a_chosen_saved_mode(tiny_base_dir, tmp_path):
+def test_one_eval_mode_and_a_chosen_saved_mode(tiny_base_dir, tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(run_args(tiny_base_dir, out, "--eval_modes=[deterministic]", "--policy_mode=stochastic")) == 0
+    assert main(run_args(tiny_base_dir, out, "--eval_modes=[deterministic]", "--policy_mode=deterministic")) == 0
     row = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
     assert "eval_stochastic_success_rate" not in row
     assert row["eval_success_rate"] == row["eval_deterministic_success_rate"]
-    assert json.loads((out / "config.json").read_text())["policy_mode"] == "stochastic"
+    for folder in (out, out / "best"):
+        assert json.loads((folder / "config.json").read_text())["policy_mode"] == "deterministic"
+    # A saved mode is chosen by its own evaluations: one never evaluated cannot be kept.
+    capsys.readouterr()
+    assert main(run_args(tiny_base_dir, tmp_path / "other", "--eval_modes=[deterministic]",
+                         "--policy_mode=stochastic")) == 2
+    assert "--policy_mode='stochastic': must be 'best' or one of eval_modes ['deterministic']" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("arg, message", [

@@ -30,7 +30,8 @@ def test_finetune_runs_end_to_end_and_eval_loads_its_checkpoint(tiny_run, tiny_b
     assert rows[-1]["updates"] > 0 and "q_action_loss" in rows[-1] and "bcsr_win_rate" in rows[-1]
     assert list(csv.DictReader((out / "metrics.csv").open()))[-1]["env_steps"] == "80"
     config = json.loads((out / "config.json").read_text())
-    assert config["type"] == "dfx_finetuned" and config["base_source"] == str(tiny_base_dir.resolve())
+    assert config["type"] == "dfx_finetuned" and config["base_source"] == ""  # a local base: the bundled base/
+    assert json.loads((out / "train_config.json").read_text())["base"]["path"] == "base"
     assert json.loads((out / "run_config.json").read_text())["exploration_resolved"] == vars(PRESETS["dfexpense"])
     assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
@@ -44,7 +45,8 @@ def test_same_seed_repeats_the_run(tiny_run, tmp_path):
     args = [f"--output_dir={out}" if a.startswith("--output_dir=") else a for a in tiny_run.args]
     assert main(args) == 0
     runs = [[json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()] for d in (tiny_run.dir, out)]
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s" and not k.startswith("time_")}  # noqa: E731
+                          for r in rows]
     assert strip(runs[0]) == strip(runs[1]) and runs[0][-1]["updates"] > 0
 
 

@@ -173,6 +173,8 @@ def test_a_real_run_folder_uploads_the_policy_and_keeps_its_resume_state_local(t
     assert (tiny_run.dir / "checkpoints" / "latest.json").is_file() and (tiny_run.dir / "exploration.rrd").is_file()
     sent = files_to_upload(tiny_run.dir)
     for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "base/config.json",
-                 "base/model.safetensors", "README.md", "learning_curve.png", "metrics.jsonl", "summary.json"):
+                 "base/model.safetensors", "README.md", "learning_curve.png", "metrics.jsonl", "train_config.json"):
         assert name in sent, name
+    assert not {"run_config.json", "summary.json"} & set(sent)  # the local record: paths, tracker run
+    assert not [f for f in sent if f.startswith("best/")]  # pushed on its own (--push_policy=best), or not
     assert not [f for f in sent if f.startswith("checkpoints/") or f.endswith(".rrd")]

@@ -1,6 +1,6 @@
 """scripts/screenshot_rerun_viewer.py without a browser: its arguments, the clear error when Chromium is missing,
 the finetune command it records with, and the blueprint check of the recording it shows (the screenshot itself
-needs Chromium and minutes of software rendering: run by hand, see README)."""
+needs Chromium and minutes of software rendering: run by hand, see docs/rerun.md, "The screenshot")."""
 
 from __future__ import annotations
 

@@ -100,7 +100,9 @@ def test_finetune_writes_videos_at_each_evaluation(tiny_base_dir, tmp_path):
                  EIGHT_STEPS]) == 0
     steps = [json.loads(line)["env_steps"] for line in (out / "metrics.jsonl").read_text().splitlines()]
     written = sorted(p.relative_to(out / "videos").parent.as_posix() for p in (out / "videos").rglob("*.mp4"))
-    assert written == sorted(f"{s}/{m}" for s in steps for m in ("stochastic", "deterministic"))
+    kept = [f"heldout/{which}" for which in ("final", "best")]  # the kept policies' own episodes, at the end
+    assert set(written) - set(kept) == {f"{s}/{m}" for s in steps for m in ("stochastic", "deterministic")}
+    assert "heldout/final" in written
     for path in (out / "videos").rglob("*.mp4"):
         assert path.name.startswith("episode_000_") and 1 <= len(decode(path)) <= 8
 

@@ -33,7 +33,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import FieldError, at_least, non_negative, not_a_folder, one_of, recheck, require
+from lerobot_dfx.validation import (
+    FieldError,
+    at_least,
+    config_mapping,
+    in_range,
+    non_negative,
+    one_of,
+    output_file,
+    recheck,
+    require,
+    unwritable,
+)
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +75,8 @@ class ClaimsConfig:
     seed: int = 0
 
     def __post_init__(self):
-        not_a_folder(self, "out")
-        not_a_folder(self, "summary_out")
+        output_file(self, "out")
+        output_file(self, "summary_out")
         at_least(self, "bootstrap_reps", 1)
         at_least(self, "seed", 0)
 
@@ -127,6 +138,7 @@ class ClaimsSpec:
         require(self, "results", _labels(self.results) is not None, "a non-empty list of result folders")
         require(self, "claims", isinstance(self.claims, list) and bool(self.claims), "a non-empty list of claims")
         at_least(self, "min_seeds", 1)
+        in_range(self, "threshold", 0, 1, low_open=True)  # the report's own check, named in the spec
 
     def folders(self, claim: Claim) -> list[str]:
         """The claim's result folders (all, where it names none); a name is a folder's last path part."""
@@ -151,12 +163,7 @@ def _build(cls, data, where: str):
 
 
 def load_spec(path: Path) -> ClaimsSpec:
-    import yaml
-
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML ({getattr(err, 'problem', err)})") from None
+    data = config_mapping(path, [f.name for f in dataclasses.fields(ClaimsSpec)])
     spec = _build(ClaimsSpec, data, str(path))
     spec.claims = [_build(Claim, c, f"{path}: claims[{i}]" + (f" ({c['name']!r})" if isinstance(c, dict)
                                                                  and "name" in c else ""))
@@ -203,6 +210,15 @@ def load_reports(spec: ClaimsSpec, cfg: ClaimsConfig) -> dict[str, dict | None]:
         if reports[str(folder)] is None:
             log.warning("%s: no runs (no report.json); its claims are 'not run'", folder)
     return reports
+
+
+def check_result_folders(spec: ClaimsSpec, cfg: ClaimsConfig, spec_path: Path) -> None:
+    """Each result folder whose report is re-run can be written into (found now, not after other folders' reports
+    were rewritten)."""
+    for folder in spec.results:
+        if cfg.rerun_reports and (Path(folder) / "runs").is_dir() and (why := unwritable(folder)) is not None:
+            raise ConfigError(f"{spec_path}: results folder {folder} cannot be written, so its report cannot be re-run "
+                              f"({why}); pass --rerun_reports=false to judge its report.json as it is")
 
 
 def claim_cells(claim: Claim, spec: ClaimsSpec, reports: dict) -> list[tuple[str, str]]:
@@ -305,6 +321,7 @@ def claims(cfg: ClaimsConfig) -> dict:
         raise ConfigError(f"--spec={cfg.spec}: no such file (expected a claims spec, e.g. configs/claims.yaml)")
     recheck(cfg)
     spec = load_spec(spec_path)
+    check_result_folders(spec, cfg, spec_path)
     reports = load_reports(spec, cfg)
     rows = {c.name: judge(c, claim_cells(c, spec, reports), reports, spec, cfg) for c in spec.claims}
     rule = VERDICT_RULE.format(min_seeds=spec.min_seeds)

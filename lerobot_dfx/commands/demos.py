@@ -11,9 +11,10 @@ from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 from tqdm import tqdm
 
 from lerobot_dfx.config_types import BUILTIN_DATASET_ROOT
+from lerobot_dfx.datasets.lerobot_dataset import quiet_dataset_writes
 from lerobot_dfx.envs import get_task, make_env
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import at_least, non_empty, not_a_file, recheck
+from lerobot_dfx.validation import at_least, non_empty, output_folder, recheck
 
 OBS_KEYS = (OBS_STATE, OBS_ENV_STATE)
 
@@ -39,7 +40,7 @@ class DemosConfig:
             raise ConfigError(f"task {self.task!r} has no scripted expert; import demos instead")
         at_least(self, "num_episodes", 1)
         non_empty(self, "output_dir", "repo_id")
-        not_a_file(self, "output_dir")
+        output_folder(self, "output_dir")
         at_least(self, "seed", 0)
 
     def validate(self) -> None:
@@ -102,10 +103,12 @@ def record_demos(cfg: DemosConfig, progress: bool = True) -> dict:
             obs = next_obs
             if done:
                 break
-        dataset.save_episode()
+        with quiet_dataset_writes():  # no datasets `Map:` bar per episode
+            dataset.save_episode()
         successes.append(bool(info.get("is_success", False)))
         bar.set_postfix(expert_success=f"{np.mean(successes):.2f}")
-    dataset.finalize()
+    with quiet_dataset_writes():
+        dataset.finalize()
     env.close()
     return {
         "dataset": str(out), "episodes": cfg.num_episodes, "frames": frames,

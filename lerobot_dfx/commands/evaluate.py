@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_dfx.config_types import POLICY_MODES, PolicyRef
-from lerobot_dfx.validation import at_least, one_of, recheck, require
+from lerobot_dfx.validation import at_least, one_of, output_file, recheck, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream
 
 
@@ -53,6 +53,7 @@ class EvalConfig:
         require(self, "output", not (self.output and Path(self.output).expanduser().is_dir()),
                 f"the path of the JSON report file to write, not an existing folder (e.g. "
                 f"--output={Path(self.output or '.') / 'eval.json'})")
+        output_file(self, "output")  # its folder can be made: the videos go there too
         check_device(self.device)
         one_of(self, "policy_mode", ("", *POLICY_MODES))
         at_least(self, "videos", 0)

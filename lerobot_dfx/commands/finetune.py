@@ -25,7 +25,7 @@ from lerobot_dfx.exploration.config import DFExpEnseConfig, ExplorationConfig, m
 from lerobot_dfx.exploration.explorers import ExplorerConfig
 from lerobot_dfx.rl.tracking import TensorBoardConfig, WandBConfig
 from lerobot_dfx.utils import seed_everything
-from lerobot_dfx.validation import FieldError, at_least, not_a_file, one_of, require
+from lerobot_dfx.validation import FieldError, at_least, one_of, output_folder, require
 from lerobot_dfx.viz.rerun_stream import RerunConfig
 
 log = logging.getLogger(__name__)
@@ -84,6 +84,13 @@ class FinetuneConfig:
     # How the saved LeRobot policy acts: 'best' (the mode with the higher final evaluation, ties to the first of
     # eval_modes), 'stochastic' or 'deterministic'. `lerobot-dfx eval --policy_mode=` can run the other.
     policy_mode: str = "best"
+    # Episodes on which the run's kept policies (the final one and the best one, best/) are evaluated once more at
+    # the end, other than the evaluations' episodes that chose them: their figures in the summary, the cards and
+    # the hub push (lerobot_dfx/rl/keeper.py). null: as many as eval_episodes; 0: none (the figures are then the
+    # choosing evaluations', biased upwards).
+    final_eval_episodes: int | None = None
+    # Which kept policy --push_to_hub uploads: 'best' (best/) or 'final' (the run folder's root).
+    push_policy: str = "best"
     # DDIM / Euler inference steps of the frozen base during finetuning and its evals (paper: 8 for RoboMimic,
     # 5 for Gym); null keeps the checkpoint's. 4 is the CPU-sized default: the built-in base scores the same with
     # 4 as with 8 (0.450 vs 0.425 over 200 episodes) at half the cost.
@@ -119,7 +126,7 @@ class FinetuneConfig:
     torch_threads: int = 1
     # CPU threads for torch during the learner's updates (0: OMP_NUM_THREADS where it is set, as lerobot-dfx sweep
     # and torchrun set it for parallel runs, else 2, or 1 on a one-core machine). Two threads took the main job's
-    # loop from 214 to 198 s on a 2-core machine (README, "The learner"), but the float rounding, and so the curve,
+    # loop from 214 to 198 s on a 2-core machine (docs/learner.md), but the float rounding, and so the curve,
     # differs from one thread's, on which the defaults were measured: one thread by default.
     learner_threads: int = 1
     # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
@@ -148,14 +155,20 @@ class FinetuneConfig:
         require(self, "eval_modes", bool(self.eval_modes) and set(self.eval_modes) <= set(POLICY_MODES)
                 and len(set(self.eval_modes)) == len(self.eval_modes), f"a non-empty list of distinct {POLICY_MODES}")
         one_of(self, "policy_mode", ("best", *POLICY_MODES))
+        require(self, "policy_mode", self.policy_mode == "best" or self.policy_mode in self.eval_modes,
+                f"'best' or one of eval_modes {self.eval_modes}: a kept policy is chosen by its evaluations")
+        at_least(self, "final_eval_episodes", 0, none_ok=True)
+        if self.final_eval_episodes is None:
+            self.final_eval_episodes = self.eval_episodes
+        one_of(self, "push_policy", ("best", "final"))
         at_least(self, "eval_videos", 0)
         require(self, "eval_videos", self.eval_videos <= self.eval_episodes,
                 f"at most eval_episodes ({self.eval_episodes})")
-        not_a_file(self, "output_dir")
         from lerobot_dfx.envs import get_task
 
         get_task(self.task)
         self._check_combinations()
+        output_folder(self, "output_dir", self.run_dir())  # the default one too
 
     def _resolve_preset(self) -> None:
         """--preset=X is --exploration.type=X; with other --exploration.* fields, name the type itself."""
@@ -248,7 +261,7 @@ def checkpoint_dir(out: Path, ctx) -> Path:
 
 # Fields a resumed run may change: budgets and where results go, not what is learned or how.
 RESUMABLE_CHANGES = ("resume", "overwrite", "total_env_steps", "checkpoint_every", "rerun", "push_to_hub", "repo_id",
-                     "private", "eval_videos", "wandb", "tensorboard")
+                     "private", "push_policy", "final_eval_episodes", "eval_videos", "wandb", "tensorboard")
 
 
 def prepare_run_dir(cfg: FinetuneConfig, out: Path, ckpt_dir: Path) -> bool:
@@ -258,7 +271,9 @@ def prepare_run_dir(cfg: FinetuneConfig, out: Path, ckpt_dir: Path) -> bool:
 
     if cfg.resume and out.is_dir():
         if has_checkpoint(ckpt_dir):
-            saved = json.loads((out / "run_config.json").read_text()).get("finetune_config", {})
+            from lerobot_dfx.rl.checkpoint import read_run_config
+
+            saved = read_run_config(out).get("finetune_config", {})
             now = cfg.as_dict()
             changed = sorted(k for k in now if k not in RESUMABLE_CHANGES and json.loads(json.dumps(now[k])) != saved.get(k))
             if changed:

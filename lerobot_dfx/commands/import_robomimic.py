@@ -28,9 +28,10 @@ import numpy as np
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 from tqdm import tqdm
 
+from lerobot_dfx.datasets.lerobot_dataset import quiet_dataset_writes
 from lerobot_dfx.envs import get_task
 from lerobot_dfx.errors import ConfigError, DatasetError
-from lerobot_dfx.validation import at_least, non_empty, not_a_file, recheck, require
+from lerobot_dfx.validation import at_least, non_empty, output_folder, recheck, require
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class RobomimicImportConfig:
                 "a robomimic low_dim.hdf5 file, not a folder")
         if not self.output_dir:
             raise ConfigError("output_dir is empty; pass --output_dir=<folder for the LeRobotDataset>")
-        not_a_file(self, "output_dir")
+        output_folder(self, "output_dir")
         non_empty(self, "repo_id")
         at_least(self, "max_demos", 0)  # 0: all demos
         if not self.state_keys:
@@ -165,14 +166,24 @@ def _read_demo(demo, name: str, path: Path, cfg: RobomimicImportConfig) -> dict[
     return arrays
 
 
-def _read_file(cfg: RobomimicImportConfig, expected_env: str) -> tuple[list[str], list[dict], dict]:
-    path = Path(cfg.hdf5_path)
+def _open_hdf5(path: Path):
+    """The file opened read-only, or a DatasetError naming it: missing, unreadable, not HDF5, truncated."""
     if not path.is_file():
         raise DatasetError(f"robomimic file {path} does not exist; expected a robomimic low_dim.hdf5 file")
     h5py = _h5py()
-    if not h5py.is_hdf5(path):
-        raise DatasetError(f"{path} is not an HDF5 file; expected a robomimic low_dim.hdf5 file")
-    with h5py.File(path, "r") as f:
+    try:
+        if not h5py.is_hdf5(path):
+            raise DatasetError(f"{path} is not an HDF5 file; expected a robomimic low_dim.hdf5 file")
+        return h5py.File(path, "r")
+    except OSError as err:  # no read permission, or a truncated / corrupted file
+        raise DatasetError(f"{path} cannot be read as HDF5 ({err}); expected a complete robomimic low_dim.hdf5 "
+                           "file") from err
+
+
+def _read_file(cfg: RobomimicImportConfig, expected_env: str) -> tuple[list[str], list[dict], dict]:
+    path = Path(cfg.hdf5_path)
+    h5py = _h5py()
+    with _open_hdf5(path) as f:
         if "data" not in f or not isinstance(f["data"], h5py.Group):
             raise DatasetError(f"{path} has no 'data' group (top-level keys: {', '.join(sorted(f.keys())) or 'none'}); "
                                "expected robomimic's layout data/demo_<i>/...")
@@ -260,9 +271,11 @@ def import_robomimic(cfg: RobomimicImportConfig, progress: bool = True) -> dict:
                     "next.done": np.array([t == length - 1]),
                     "task": spec.description,
                 })
-            dataset.save_episode()
+            with quiet_dataset_writes():  # no datasets `Map:` bar per episode
+                dataset.save_episode()
             frames += length
-        dataset.finalize()
+        with quiet_dataset_writes():
+            dataset.finalize()
     except BaseException:
         shutil.rmtree(out, ignore_errors=True)  # no half-written dataset
         raise

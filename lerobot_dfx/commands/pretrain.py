@@ -26,7 +26,7 @@ from lerobot_dfx.validation import (
     at_least,
     non_empty,
     non_negative,
-    not_a_file,
+    output_folder,
     positive,
     recheck,
     require,
@@ -126,7 +126,7 @@ class PretrainConfig:
         at_least(self, "log_every", 1)
         at_least(self, "builtin_demos", 1)
         non_empty(self, "output_dir")
-        not_a_file(self, "output_dir")
+        output_folder(self, "output_dir")
         from lerobot_dfx.policies.frozen_base import check_device
 
         check_device(self.device)

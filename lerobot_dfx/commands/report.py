@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import at_least, in_range, not_a_file, recheck, require
+from lerobot_dfx.validation import at_least, in_range, output_folder, recheck, require
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ class ReportConfig:
     def __post_init__(self):
         require(self, "runs", not (self.runs and Path(self.runs).expanduser().is_file()),
                 "a folder holding run folders, not a file")
-        not_a_file(self, "out")
+        output_folder(self, "out")
         in_range(self, "threshold", 0, 1, low_open=True)
         at_least(self, "max_env_steps", 0)  # 0: the smallest final budget
         at_least(self, "bootstrap_reps", 1)

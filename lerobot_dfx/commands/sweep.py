@@ -35,10 +35,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import at_least, existing_file, not_a_file, one_of, recheck
+from lerobot_dfx.validation import (
+    at_least,
+    config_mapping,
+    existing_file,
+    one_of,
+    output_folder,
+    recheck,
+    unwritable,
+)
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +72,7 @@ class SweepConfig:
     def __post_init__(self):
         existing_file(self, "experiment", "experiment YAML file (configs/experiments/*.yaml)")
         at_least(self, "jobs", 0)  # 0: one per CPU core
-        not_a_file(self, "output_dir")
+        output_folder(self, "output_dir")
         one_of(self, "order", ("grid", "seeds"))
 
 
@@ -113,21 +119,50 @@ def cli_value(value) -> str:
 
 def load_experiment(path: str | Path) -> dict:
     path = Path(path)
-    if not path.is_file():
+    if not path.is_file() and not path.is_dir():
         raise ConfigError(f"--experiment: no such file {path} (experiments live in configs/experiments/)")
-    spec = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(spec, dict):
-        raise ConfigError(f"{path}: an experiment is a mapping with keys {sorted(EXPERIMENT_KEYS)}")
+    spec = config_mapping(path, sorted(EXPERIMENT_KEYS), "experiment")
     unknown = set(spec) - EXPERIMENT_KEYS
     if unknown:
         raise ConfigError(f"{path}: unknown keys {sorted(unknown)}; an experiment has {sorted(EXPERIMENT_KEYS)}")
     for key in ("tasks", "presets", "seeds"):
         if not spec.get(key):
             raise ConfigError(f"{path}: '{key}' must list at least one entry")
-    if not isinstance(spec["tasks"], dict):
+    if isinstance(spec["tasks"], list):
         spec["tasks"] = {task: {} for task in spec["tasks"]}
+    check_experiment_types(spec, path)
     spec.setdefault("name", path.stem)
     return spec
+
+
+def _fields_ok(value) -> bool:
+    """Finetune fields: a mapping (nested or dotted) of field names, or nothing."""
+    return value is None or (isinstance(value, dict) and all(isinstance(k, str) for k in value))
+
+
+def check_experiment_types(spec: dict, path: Path) -> None:
+    """Every key of an experiment holds what it must (one line naming the file and the key, before any run)."""
+    def need(key: str, ok: bool, what: str) -> None:
+        if not ok:
+            raise ConfigError(f"{path}: {key}={spec[key]!r}: must be {what}")
+
+    for key in ("name", "output_dir", "description"):
+        if key in spec:
+            need(key, isinstance(spec[key], str) and bool(spec[key].strip()), "a non-empty string")
+    tasks = spec["tasks"]
+    need("tasks", isinstance(tasks, dict) and all(isinstance(t, str) and _fields_ok(f) for t, f in tasks.items()),
+         "a list of task names, or a mapping of task name -> finetune fields for that task")
+    need("presets", isinstance(spec["presets"], list) and all(isinstance(p, str) for p in spec["presets"]),
+         "a list of exploration presets, e.g. [dfexpense, vanilla]")
+    need("seeds", isinstance(spec["seeds"], list) and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0
+                                                         for x in spec["seeds"]), "a list of integers >= 0")
+    if "common" in spec:
+        need("common", _fields_ok(spec["common"]), "a mapping of finetune fields")
+    if "variants" in spec:
+        variants = spec["variants"]
+        need("variants", variants is None or (isinstance(variants, dict) and all(
+            isinstance(v, str) and _fields_ok(f) for v, f in variants.items())),
+            "a mapping of variant name -> finetune fields")
 
 
 def experiment_root(spec: dict, output_dir: str = "") -> Path:
@@ -194,6 +229,10 @@ def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object]:
 def sweep(cfg: SweepConfig) -> dict:
     recheck(cfg)  # a config changed after it was made
     spec = load_experiment(cfg.experiment)
+    root = experiment_root(spec, cfg.output_dir)
+    if not cfg.dry_run and (why := unwritable(root)) is not None:  # --output_dir itself was checked when parsed
+        raise ConfigError(f"{cfg.experiment}: output_dir={str(root)!r}: must be a folder that can be created and "
+                          f"written into; {why} (or pass --output_dir=<another folder>)")
     runs = [r for r in expand(spec, cfg.output_dir) if cfg.only in r.name]
     states = {r.name: status(r) for r in runs}
     changed = [r.name for r in runs if states[r.name] == "changed"]

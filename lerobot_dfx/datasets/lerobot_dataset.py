@@ -8,6 +8,7 @@ more than the small U-Net's training step on a CPU.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -15,6 +16,24 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
 from lerobot_dfx.errors import DatasetError, FeatureMismatchError
+
+
+@contextmanager
+def quiet_dataset_writes():
+    """The datasets library draws a `Map:` progress bar at every LeRobotDataset.save_episode: off while a dataset
+    is written under a lerobot-dfx command without --verbose, as it was afterwards."""
+    import datasets
+
+    from lerobot_dfx.cli import console_is_quiet
+
+    if not console_is_quiet() or datasets.utils.are_progress_bars_disabled():
+        yield
+        return
+    datasets.disable_progress_bars()
+    try:
+        yield
+    finally:
+        datasets.enable_progress_bars()
 
 
 def load_dataset(repo_id: str, root: str | None):

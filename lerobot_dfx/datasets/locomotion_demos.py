@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
+from lerobot_dfx.datasets.lerobot_dataset import quiet_dataset_writes
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.validation import at_least, non_empty, non_negative, not_a_file, recheck
+from lerobot_dfx.validation import at_least, non_empty, non_negative, output_folder, recheck
 
 TASK_ENV_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
 OBS_KEYS = (OBS_STATE, OBS_ENV_STATE)
@@ -71,7 +72,7 @@ class LocomotionDemosConfig:
         at_least(self, "learning_starts", 0)
         at_least(self, "episodes", 1)
         non_empty(self, "output_dir", "repo_id")
-        not_a_file(self, "output_dir")
+        output_folder(self, "output_dir")
         at_least(self, "seed", 0)
         non_negative(self, "action_noise")
         at_least(self, "log_every", 0)  # 0: never
@@ -172,10 +173,12 @@ def record_expert(model, cfg: LocomotionDemosConfig, out: Path) -> dict:
             obs = next_obs
             if done:
                 break
-        dataset.save_episode()
+        with quiet_dataset_writes():  # no datasets `Map:` bar per episode
+            dataset.save_episode()
         returns.append(ep_return)
         lengths.append(ep_len)
-    dataset.finalize()
+    with quiet_dataset_writes():
+        dataset.finalize()
     env.close()
     return {"returns": returns, "lengths": lengths, "first_actions": first_actions}
 

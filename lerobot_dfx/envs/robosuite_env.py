@@ -20,6 +20,8 @@ register a `TaskSpec` whose factory builds `RobosuiteEnv(RobosuiteTaskConfig(env
 
 from __future__ import annotations
 
+import logging
+import warnings
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -50,8 +52,37 @@ class RobosuiteTaskConfig:
     env_kwargs: dict = field(default_factory=dict)
 
 
+def _errors_when_quiet(record: logging.LogRecord) -> bool:
+    from lerobot_dfx.cli import console_is_quiet
+
+    return record.levelno >= logging.ERROR or not console_is_quiet()
+
+
+def quiet_robosuite_logs() -> None:
+    """robosuite logs its import-time warnings (no private macro file, no robosuite_models, no mink IK), the
+    controller config's INFO line and a warning per robot part it lacks through its 'robosuite_logs' logger: under a
+    lerobot-dfx command without --verbose only its errors pass. A filter, not a level: robosuite sets the logger's
+    level when it is imported, and the filter asks at each record, so library use is left as it is."""
+    logger = logging.getLogger("robosuite_logs")
+    if _errors_when_quiet not in logger.filters:
+        logger.addFilter(_errors_when_quiet)
+
+
+def _import_robosuite():
+    """robosuite, imported with its logger quieted (it warns while it is imported) and, under a quiet command, without
+    the SyntaxWarning Python gives when it first compiles robosuite's logo string (an invalid escape)."""
+    from lerobot_dfx.cli import console_is_quiet
+
+    quiet_robosuite_logs()
+    with warnings.catch_warnings():
+        if console_is_quiet():
+            warnings.filterwarnings("ignore", category=SyntaxWarning, module=r".*robosuite")
+        import robosuite
+    return robosuite
+
+
 def _suite_make(cfg: RobosuiteTaskConfig, render: bool = False):
-    import robosuite
+    robosuite = _import_robosuite()
     from robosuite.controllers import load_composite_controller_config
 
     kwargs = dict(

@@ -21,9 +21,11 @@ from lerobot_dfx.validation import non_empty, require
 log = logging.getLogger(__name__)
 
 ALLOW_PATTERNS = ["*.json", "*.safetensors", "*.md", "*.png", "*.jsonl", "*.csv"]
-# Resume state stays local, and so do the trackers' files (W&B's run metadata names the host, the user, the command).
+# Resume state stays local, and so do the trackers' files (W&B's run metadata names the host, the user, the command),
+# the run's local record (run_config.json and summary.json hold its paths and tracker run; train_config.json is the
+# shareable config) and, when the run folder itself is pushed, its best/ policy (pushed on its own, or not).
 IGNORE_PATTERNS = ["*.tmp", ".cache/*", "*/.cache/*", ".git/*", "*.log", "checkpoints/*", "shards/*", "wandb/*",
-                   "tensorboard/*"]
+                   "tensorboard/*", "run_config.json", "summary.json", "best/*"]
 TOKEN_HELP = ("log in with `hf auth login` (or set HF_TOKEN=<token>) using a token with write access from "
               "https://huggingface.co/settings/tokens")
 

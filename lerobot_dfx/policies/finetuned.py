@@ -87,7 +87,7 @@ def finetuned_config(agent, run_config: dict, dims: dict, base_dir: Path) -> Dfx
         n_obs_steps=bc.n_obs_steps, n_action_steps=bc.n_action_steps, horizon=bc.horizon,
         input_features=dict(bc.input_features), output_features=dict(bc.output_features),
         normalization_mapping=dict(bc.normalization_mapping),
-        base_path=EMBEDDED_BASE, base_source=str(base_ref.get("path", "")),
+        base_path=EMBEDDED_BASE, base_source=shareable_base(base_ref.get("path", "")),
         base_source_revision=base_ref.get("revision"), base_type=bc.type,
         num_inference_steps=run_config.get("num_inference_steps"), algo=algo,
         policy_mode=run_config.get("policy_mode_deployed", "stochastic"),
@@ -100,10 +100,19 @@ def finetuned_config(agent, run_config: dict, dims: dict, base_dir: Path) -> Dfx
     )
 
 
-def save_finetuned(directory: str | Path, agent: DSRLNAAgent | ResFiTAgent, run_config: dict, dims: dict) -> Path:
-    """Write the finetuned policy into `directory` (a run folder): config.json, model.safetensors, the base's
-    processors, a copy of the base in base/, and the model card (README.md + learning_curve.png) from the folder's
-    metrics.jsonl when there is one."""
+def shareable_base(path: str) -> str:
+    """The base as a shared file names it: its Hub id, or "" for a local folder (the policy bundles it in base/)."""
+    from lerobot_dfx.hub.resolve import is_hub_id
+
+    path = str(path or "")
+    return path if path and not Path(path).expanduser().exists() and is_hub_id(path) else ""
+
+
+def save_finetuned(directory: str | Path, agent: DSRLNAAgent | ResFiTAgent, run_config: dict, dims: dict,
+                   rows: list[dict] | None = None, card: bool = True) -> Path:
+    """Write the finetuned policy into `directory`: config.json, model.safetensors, the base's processors, a copy
+    of the base in base/, train_config.json (the run's config, nothing local in it: see `shareable_config`), and
+    with `card`, the model card (README.md + learning_curve.png) from `rows` (default: the folder's metrics.jsonl)."""
     from lerobot_dfx.policies.frozen_base import resolve_pretrained
 
     directory = Path(directory)
@@ -113,8 +122,88 @@ def save_finetuned(directory: str | Path, agent: DSRLNAAgent | ResFiTAgent, run_
     config = finetuned_config(agent, run_config, dims, base_dir)
     policy = DfxFinetunedPolicy(config, agent=agent, base_dir=base_dir)
     policy.save_pretrained(directory)
-    write_model_card(directory, config, run_config)
+    if "finetune_config" in run_config:
+        (directory / TRAIN_CONFIG_NAME).write_text(json.dumps(shareable_config(run_config["finetune_config"]),
+                                                              indent=2))
+    if card:  # a checkpoint's pretrained_model/ has none, as LeRobot's: JSON and safetensors only
+        write_model_card(directory, config, run_config, rows=rows)
     return directory
+
+
+def write_card_of(directory: str | Path, run_config: dict, rows: list[dict]) -> Path:
+    """Rewrite the card of a saved policy folder (e.g. best/ once its held-out figure is known)."""
+    from lerobot.configs import PreTrainedConfig
+
+    directory = Path(directory)
+    config = PreTrainedConfig.from_pretrained(directory)
+    return write_model_card(directory, config, run_config, rows=rows)
+
+
+def load_agent_weights(agent, folder: str | Path):
+    """A copy of `agent` holding the weights of the finetuned policy saved in `folder`."""
+    import copy
+
+    from safetensors.torch import load_file
+
+    state = load_file(str(Path(folder) / "model.safetensors"), device=str(next(agent.parameters()).device))
+    twin = copy.deepcopy(agent)
+    twin.load_state_dict({k.removeprefix("agent."): v for k, v in state.items()})
+    return twin
+
+
+# ---- what a shared folder holds: nothing local ---------------------------------------------------------------------
+TRAIN_CONFIG_NAME = "train_config.json"  # `lerobot-dfx finetune --config_path=train_config.json`, as LeRobot's
+# Run-local fields: where this machine wrote things and which tracker run it logged to, not what was learned.
+LOCAL_FIELDS = {"output_dir": "", "overwrite": False, "resume": False, "push_to_hub": False}
+LOCAL_TRACKER_FIELDS = {"wandb": ("entity", "notes", "run_id"), "rerun": ("path", "address")}
+
+
+def shareable_config(given: dict) -> dict:
+    """The finetune config a shared folder carries: the base by its Hub id or the bundled `base`, no output folder,
+    no tracker entity, notes or run id, and no absolute path (a path inside the working directory becomes
+    relative to it; any other becomes its last part)."""
+    import copy
+
+    from lerobot_dfx.rl.tracking import WandBConfig
+    from lerobot_dfx.viz.rerun_stream import RerunConfig
+
+    config = copy.deepcopy(given)
+    config.update(LOCAL_FIELDS)
+    config["base"] = {**config.get("base", {}), "path": shareable_base(config.get("base", {}).get("path")) or EMBEDDED_BASE}
+    defaults = {"wandb": WandBConfig(), "rerun": RerunConfig()}
+    for section, keys in LOCAL_TRACKER_FIELDS.items():
+        for key in keys:
+            if key in config.get(section, {}):
+                config[section][key] = getattr(defaults[section], key)
+    return _relative_paths(config)
+
+
+def _relative_paths(node):
+    if isinstance(node, dict):
+        return {k: _relative_paths(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_relative_paths(v) for v in node]
+    if isinstance(node, str) and node.startswith(("/", "~")):
+        path, cwd = Path(node).expanduser(), Path.cwd()
+        return str(path.relative_to(cwd)) if path.is_relative_to(cwd) else path.name
+    return node
+
+
+def lerobot_eval_env(task: str) -> str | None:
+    """The `lerobot-eval` env flags of a task: our env types are named after the tasks (envs/lerobot_env_types.py),
+    LeRobot's own envs keep their type; None for tasks with no LeRobot env (a real robot)."""
+    from lerobot_dfx.envs import get_task
+    from lerobot_dfx.envs.lerobot_env_types import EXPORTED_FAMILIES
+
+    try:
+        spec = get_task(task)
+    except Exception:  # noqa: BLE001 - a card of an unknown task names no env
+        return None
+    if spec.family in EXPORTED_FAMILIES:
+        return f"--env.type={task}"
+    if spec.family == "lerobot":
+        return f"--env.type={spec.kwargs['env_type']} --env.obs_type={spec.kwargs['obs_type']}"
+    return None
 
 
 # ---- the model card ----------------------------------------------------------------------------------------------
@@ -234,27 +323,62 @@ def _card_data(config: DfxFinetunedConfig, run_config: dict, rows: list[dict], m
 
 
 def _card_commands(config: DfxFinetunedConfig, run_config: dict) -> list[str]:
-    """The commands that reproduce the run and evaluate the policy."""
-    given = run_config.get("finetune_config", {})
-    base = run_config.get("base", {}).get("path", "<base>")
-    flags = [f"--base.path={base}", f"--task={config.task}", f"--seed={config.seed}",
-             f"--exploration.type={given.get('exploration', {}).get('type', 'dfexpense')}",
-             f"--algorithm.type={config.algo}", f"--total_env_steps={given.get('total_env_steps', '?')}"]
-    return ["## Reproduce and evaluate", "", "```bash", "lerobot-dfx finetune " + " ".join(flags),
-            f"lerobot-dfx eval --policy.path=<this folder> --task={config.task or '<task>'} "
-            f"--policy_mode={config.policy_mode}",
-            "lerobot-eval --policy.path=<this repo or folder> --env.type=<env> --eval.n_episodes=50", "```", ""]
+    """The commands that reproduce the run (from its saved config) and evaluate the policy."""
+    lines = ["## Reproduce and evaluate", "", "In this folder (`train_config.json` is the run's config; a local base is "
+             "the bundled `base/`):", "", "```bash", f"lerobot-dfx finetune --config_path={TRAIN_CONFIG_NAME} "
+             "--output_dir=<a new run folder>",
+             f"lerobot-dfx eval --policy.path=. --task={config.task or '<task>'} --policy_mode={config.policy_mode}"]
+    if env := lerobot_eval_env(config.task):
+        lines.append(f"lerobot-eval --policy.path=. {env} --eval.n_episodes=50 --eval.batch_size=10")
+    return [*lines, "```", ""]
 
 
-def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_config: dict | None = None) -> Path:
-    """README.md (Hub model card, metadata through huggingface_hub's ModelCard) and learning_curve.png."""
+def _card_kept_policy(run_config: dict, metric: str) -> list[str]:
+    """Which of the run's policies this folder holds, in which mode, with its own figures."""
+    kept = run_config.get("kept_policy")
+    if not kept:
+        return []
+    sel, held = kept.get("selection") or {}, kept.get("heldout")
+    which = {"best": "the run's **best** policy (kept when an evaluation's lower 95% bound beat the kept one's "
+                     "figure)", "final": "the run's **final** policy",
+             "checkpoint": "the policy of a training checkpoint"}[kept["which"]]
+    key, name = ("return_mean", "return") if metric == "return" else ("success_rate", "success rate")
+    lines = ["## This policy", "", f"This folder holds {which}, from **{sel.get('env_steps', '?')} env steps**, "
+             f"acting in mode `{kept['mode']}`.", ""]
+    if held:
+        ci = f" (95% interval {held['success_lo']:.3f}-{held['success_hi']:.3f})" if metric != "return" else ""
+        lines.append(f"Its {name} on {held['episodes']} held-out episodes (not the ones that chose it): "
+                     f"**{held[key]:.3f}**{ci}.")
+    if sel:
+        lines.append(f"On the evaluation episodes that chose it (and its mode) it scored {sel.get(key, sel.get('score')):.3f}"
+                     + ("" if held else ", a figure biased upwards by the choice") + ".")
+    return [*lines, ""]
+
+
+def _card_time(rows: list[dict]) -> list[str]:
+    """Where the run's wall time went (lerobot_dfx/timing.py), from its last metrics row."""
+    from lerobot_dfx.timing import breakdown_table
+
+    table = breakdown_table(rows[-1]) if rows else []
+    if not table:
+        return []
+    return ["## Where the time went", "", f"Wall time {rows[-1].get('wall_s', 0):.0f} s up to the last evaluation "
+            "(base: the frozen base's calls; env: env stepping; scoring: the candidates' critic scores; other: "
+            "the rest of the phase, e.g. the learner's network steps).", "", "| phase | part | seconds | share |",
+            "|---|---|---:|---:|", *table, ""]
+
+
+def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_config: dict | None = None,
+                     rows: list[dict] | None = None) -> Path:
+    """README.md (Hub model card, metadata through huggingface_hub's ModelCard) and learning_curve.png, from the
+    run's metrics `rows` (default: the folder's metrics.jsonl)."""
     from huggingface_hub import ModelCard
 
     from lerobot_dfx.hub.resolve import is_hub_id
 
     directory = Path(directory)
     run_config = run_config or {}
-    rows = _read_metrics(directory)
+    rows = _read_metrics(directory) if rows is None else [r for r in rows if "eval_success_rate" in r]
     metric = _task_metric(config.task)
     method = {"dsrl": "DSRL-NA (SAC over the frozen base's initial noise)",
               "resfit": "ResFiT (off-policy residual actor on the frozen base's action chunk)"}[config.algo]
@@ -270,18 +394,19 @@ def write_model_card(directory: str | Path, config: DfxFinetunedConfig, run_conf
         "| | |", "|---|---|",
         f"| task | `{config.task}` |",
         f"| method | {method}" + (f", exploration preset `{preset}`" if preset else "") + " |",
-        f"| base | `{config.base_source if base_is_hub else Path(config.base_source or config.base_path).name}`"
+        f"| base | {f'`{config.base_source}`' if base_is_hub else 'a local policy folder'}"
         + (f" (revision `{config.base_source_revision}`)" if config.base_source_revision else "")
         + "; a copy is in `base/` |",
         f"| inference steps of the base | {config.num_inference_steps} |",
         f"| seed | {config.seed} |",
-        f"| acts in mode | `{config.policy_mode}` (the mode that evaluated better at the end of the run, unless chosen) |",
+        f"| acts in mode | `{config.policy_mode}` |",
     ]
+    lines += ["", *_card_kept_policy(run_config, metric)]
     if rows:
         lines += _card_evaluation(rows, metric, run_config.get("eval_episodes", "?"))
     if curve is not None:
         lines += ["", "## Learning curve", "", f"![learning curve]({CURVE_NAME})"]
-    lines += ["", "## Hyperparameters", "", "```json", json.dumps(_card_hyperparameters(config, run_config), indent=2),
+    lines += ["", *_card_time(rows), "## Hyperparameters", "", "```json", json.dumps(_card_hyperparameters(config, run_config), indent=2),
               "```", "", *_card_commands(config, run_config), "## Usage", "",
               "Needs `lerobot-dfx` installed (it provides the `dfx_finetuned` policy type to LeRobot).", "", "```python",
               "from lerobot_dfx.policies.dfx_finetuned import DfxFinetunedPolicy, load_dfx_finetuned_processors",

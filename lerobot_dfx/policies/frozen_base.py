@@ -28,6 +28,7 @@ from torch import Tensor
 from lerobot_dfx.errors import CheckpointError, ConfigError, FeatureMismatchError
 from lerobot_dfx.policies.fast_sampling import TracedUNet, fast_ddim_scheduler_class, use_fast_mish
 from lerobot_dfx.policies.lerobot_internals import check_model, conditional_sample, global_conditioning
+from lerobot_dfx.timing import charge
 
 SUPPORTED_TYPES = ("diffusion", "dfx_flow")
 
@@ -69,9 +70,33 @@ def check_device(device: str) -> None:
         raise ConfigError(f"device {device!r} was asked for but MPS is not available on this machine; pass --device=cpu")
 
 
-def check_inference_steps(num_inference_steps: int | None) -> None:
+def check_inference_steps(num_inference_steps: int | None, config=None) -> None:
+    """ConfigError unless num_inference_steps is null (the checkpoint's own) or >= 1, and, given the base's config,
+    one its sampler takes: DDIM at most num_train_timesteps (diffusers' DDIMScheduler.set_timesteps refuses more);
+    the flow policy's Euler integration takes any number."""
     if num_inference_steps is not None and num_inference_steps < 1:
         raise ConfigError(f"num_inference_steps must be >= 1 (or null: the checkpoint's own), got {num_inference_steps}")
+    if config is not None and num_inference_steps is not None and config.type == "diffusion" \
+            and num_inference_steps > config.num_train_timesteps:
+        raise ConfigError(f"--num_inference_steps={num_inference_steps}: must be <= the base's num_train_timesteps = "
+                          f"{config.num_train_timesteps} (DDIM takes at most one step per training timestep)")
+
+
+def check_base_config(config, directory: Path, num_inference_steps: int | None) -> None:
+    """The values that depend on the base, checked when it is loaded (before any env, run folder or training): the
+    inference steps asked for, else the checkpoint's own, and its action chunk within its horizon."""
+    check_inference_steps(num_inference_steps, config)
+    own = config.num_inference_steps
+    if num_inference_steps is None and own is not None and config.type == "diffusion" \
+            and not 1 <= own <= config.num_train_timesteps:
+        raise CheckpointError(f"{directory / 'config.json'} has num_inference_steps={own}, outside [1, "
+                              f"num_train_timesteps = {config.num_train_timesteps}] (DDIM); pass --num_inference_steps="
+                              f"<1..{config.num_train_timesteps}> or fix the checkpoint's config")
+    most = config.horizon - config.n_obs_steps + 1
+    if not 1 <= config.n_action_steps <= most:
+        raise CheckpointError(f"{directory / 'config.json'} has n_action_steps={config.n_action_steps}, outside [1, "
+                              f"horizon - n_obs_steps + 1 = {most}]: the chunk would run past the predicted actions; "
+                              "the checkpoint's config is corrupted")
 
 
 def resolve_pretrained(path_or_repo_id: str | os.PathLike, revision: str | None = None) -> Path:
@@ -93,9 +118,14 @@ def _load_config(directory: Path, device: str, overrides: Mapping[str, object]):
                 "`lerobot-dfx pretrain` or LeRobot: config.json, model.safetensors, policy_preprocessor.json, ...)"
             )
     try:
-        raw = json.loads(config_file.read_text())
-    except json.JSONDecodeError as err:
+        raw = json.loads(config_file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CheckpointError(f"{config_file} is not valid JSON ({err}); the checkpoint is corrupted") from err
+    except OSError as err:
+        raise CheckpointError(f"{config_file} cannot be read ({err.strerror or err})") from err
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{config_file} holds a {type(raw).__name__}, not a mapping of policy config fields "
+                              "(type, input_features, ...); the checkpoint is corrupted")
     policy_type = raw.get("type")
     cls = _policy_class(policy_type)
     from lerobot.configs import PreTrainedConfig
@@ -141,7 +171,7 @@ class FrozenBase:
             self.model.noise_scheduler = self._ddim_scheduler(self.config, fast=fast_sampling)
             self.config.noise_scheduler_type = "DDIM"
         if num_inference_steps is not None:
-            check_inference_steps(num_inference_steps)
+            check_inference_steps(num_inference_steps, self.config)
             self.model.num_inference_steps = num_inference_steps
             self.config.num_inference_steps = num_inference_steps
         self.observation_keys = [k for k in self.config.input_features]
@@ -178,6 +208,7 @@ class FrozenBase:
         directory = resolve_pretrained(path_or_repo_id, revision)
         # Image bases must not download backbone weights in the constructor: the checkpoint holds them.
         policy_cls, config = _load_config(directory, device, {"pretrained_backbone_weights": None})
+        check_base_config(config, directory, num_inference_steps)
         try:
             policy = policy_cls.from_pretrained(directory, config=config, strict=True)
         except Exception as err:
@@ -283,6 +314,10 @@ class FrozenBase:
     @torch.no_grad()
     def condition(self, observation: Mapping[str, Tensor]) -> Tensor:
         """Raw observation history {key: [B, n_obs_steps, D]} -> the U-Net's global conditioning [B, C]."""
+        with charge("base"):
+            return self._condition(observation)
+
+    def _condition(self, observation: Mapping[str, Tensor]) -> Tensor:
         obs = self.normalize_observation(observation)
         state = obs[OBS_STATE]
         if state.ndim != 3 or state.shape[1] != self.n_obs_steps:
@@ -305,7 +340,8 @@ class FrozenBase:
         flat_noise = noise.reshape(-1, *self.noise_shape).to(self.device, torch.float32)
         if flat_cond.shape[0] != flat_noise.shape[0]:
             raise ValueError(f"noise leading dims {tuple(lead)} do not match {global_cond.shape[0]} observations")
-        trajectory = conditional_sample(self.model, flat_noise.shape[0], flat_cond, flat_noise, unet=self._unet)
+        with charge("base"):
+            trajectory = conditional_sample(self.model, flat_noise.shape[0], flat_cond, flat_noise, unet=self._unet)
         start = self.n_obs_steps - 1
         chunk = trajectory[:, start : start + self.n_action_steps]
         return chunk.reshape(*lead, self.n_action_steps, self.action_dim)

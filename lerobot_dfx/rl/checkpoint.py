@@ -2,7 +2,10 @@
 
 A checkpoint is a folder `run_dir/checkpoints/step_<step:09d>/` holding `state.safetensors` (every tensor and
 numpy array of the state) and `state.json` (the rest of the state, with placeholders naming those tensors), so
-loading a checkpoint from an untrusted source cannot execute code. `latest.json` names the newest checkpoint.
+loading a checkpoint from an untrusted source cannot execute code. `latest.json` names the newest checkpoint, and so
+does the symlink `checkpoints/last`. A finetune also writes the policy as it stood into the checkpoint, in
+`pretrained_model/` (LeRobot's layout: `checkpoints/<step>/pretrained_model`, `checkpoints/last/pretrained_model`
+load with `lerobot-eval --policy.path=`); `lerobot-dfx export` makes a policy folder of any checkpoint.
 
 Crash safety: a checkpoint is written into a `*.tmp-<pid>` folder, fsynced, then renamed into place (a rename is
 atomic), and only then does `latest.json` (replaced atomically as well) point to it. A crash at any moment leaves
@@ -41,7 +44,7 @@ __all__ = [
 ]
 
 FORMAT = "lerobot_dfx.rl.checkpoint/1"
-TENSORS_FILE, META_FILE, LATEST_FILE = "state.safetensors", "state.json", "latest.json"
+TENSORS_FILE, META_FILE, LATEST_FILE, LAST_LINK = "state.safetensors", "state.json", "latest.json", "last"
 LEFTOVER_MARK = ".tmp-"
 STEP_DIR = re.compile(r"^step_(\d{9,})$")
 _TAG = "$"
@@ -140,9 +143,10 @@ def _decode_tagged(tag: str, value: Any, tensors: dict[str, Tensor]) -> Any:
 
 
 # ---- checkpoint folders ---------------------------------------------------------------------------------------------
-def save_checkpoint(run_dir: Path, step: int, state: dict, keep: int = 2) -> Path:
-    """Write `state` as checkpoint `step` of run_dir, crash-safely, point latest.json to it and keep the newest
-    `keep` checkpoints. Returns the checkpoint folder.
+def save_checkpoint(run_dir: Path, step: int, state: dict, keep: int = 2, extra=None) -> Path:
+    """Write `state` as checkpoint `step` of run_dir, crash-safely, point latest.json (and `last`) to it and keep
+    the newest `keep` checkpoints. `extra(folder)` writes more files into the checkpoint before it is renamed
+    into place (the policy's pretrained_model/). Returns the checkpoint folder.
 
     Step folders after `step` are removed: they belong to a timeline the run abandoned when it resumed from an
     earlier checkpoint (a crash between a folder's rename and latest.json's update), and re-saving a step
@@ -161,12 +165,15 @@ def save_checkpoint(run_dir: Path, step: int, state: dict, keep: int = 2) -> Pat
     save_file(tensors, str(tmp / TENSORS_FILE))
     _fsync(tmp / TENSORS_FILE)
     _write_json(tmp / META_FILE, {"format": FORMAT, "step": step, "state": meta})
+    if extra is not None:
+        extra(tmp)
     _fsync(tmp)
     if final.exists():  # a resumed run re-saving a step it saved before its crash: move the old one aside first
         _remove(final)
     os.rename(tmp, final)
     _fsync(root)
     _write_json_atomic(root / LATEST_FILE, {"format": FORMAT, "step": step, "path": final.name})
+    _link_last(root, final.name)
     folders = _step_dirs(root)
     current = folders.index(final)
     for old in folders[current + 1 :] + folders[: max(0, current + 1 - keep)]:  # abandoned, then beyond `keep`
@@ -185,7 +192,7 @@ def load_latest_checkpoint(run_dir: Path) -> tuple[int, dict] | None:
     if not root.is_dir():
         return None
     for leftover in root.glob(f"*{LEFTOVER_MARK}*"):
-        if leftover.is_dir():
+        if leftover.is_dir() and not leftover.is_symlink():
             shutil.rmtree(leftover)
         else:
             leftover.unlink()
@@ -234,6 +241,51 @@ def _read_checkpoint(folder: Path) -> tuple[int, dict]:
     except (ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{meta_path} does not match {tensors_path}: {e}") from e
     return meta["step"], state
+
+
+def _link_last(root: Path, name: str) -> None:
+    """checkpoints/last -> the newest step folder (a relative symlink, replaced atomically), as LeRobot's; where
+    the file system has no symlinks latest.json alone names it."""
+    tmp = root / f"{LAST_LINK}{LEFTOVER_MARK}{os.getpid()}"
+    try:
+        if tmp.is_symlink() or tmp.exists():
+            tmp.unlink()
+        os.symlink(name, tmp, target_is_directory=True)
+        os.replace(tmp, root / LAST_LINK)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+
+
+def read_run_config(run_dir: Path) -> dict:
+    """A finetune run folder's run_config.json (how the run was configured), or a one-line CheckpointError."""
+    path = Path(run_dir) / "run_config.json"
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise CheckpointError(f"cannot read {path} ({err}); expected the run_config.json a finetune writes") from err
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{path} holds a {type(config).__name__}, not the mapping of fields a finetune writes")
+    return config
+
+
+def resolve_checkpoint(path: Path) -> Path:
+    """A checkpoint folder from its path, `checkpoints/last`, or a run folder (its newest checkpoint)."""
+    path = Path(path)
+    if (path / META_FILE).is_file():
+        return path.resolve()
+    root = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    folder = _latest_from_pointer(root) if root.is_dir() else None
+    if folder is None and root.is_dir() and (folders := _step_dirs(root)):
+        folder = folders[-1]
+    if folder is None:
+        raise CheckpointError(f"{path} is neither a training checkpoint (a folder with {META_FILE}) nor a run folder "
+                              "with checkpoints/; expected e.g. <run>/checkpoints/last or <run>/checkpoints/step_<n>")
+    return folder.resolve()
+
+
+def read_checkpoint(path: Path) -> tuple[int, dict]:
+    """(step, state) of the checkpoint at `path` (see resolve_checkpoint)."""
+    return _read_checkpoint(resolve_checkpoint(path))
 
 
 def _step_dirs(root: Path) -> list[Path]:

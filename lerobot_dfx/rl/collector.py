@@ -44,6 +44,7 @@ from lerobot_dfx.exploration.scorers import make_scorer
 from lerobot_dfx.exploration.scoring import select_candidates
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
 from lerobot_dfx.rl.rollout import final_info_value
+from lerobot_dfx.timing import charge
 from lerobot_dfx.utils import stream_seed
 
 
@@ -191,6 +192,10 @@ class FleetCollector:
 
     def _score(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
         """The ensemble's q [n, M, K] of every candidate (one call) and the scorer's terms, over `scored`."""
+        with charge("scoring"):
+            return self._score_untimed(scored, s, chunks)
+
+    def _score_untimed(self, scored: np.ndarray, s: Tensor, chunks: Tensor):
         n, m = chunks.shape[:2]
         s_rep = s.unsqueeze(1).expand(-1, m, -1).reshape(n * m, -1)
         q = self.agent.action_values(s_rep, chunks.reshape(n * m, -1)).reshape(n, m, -1)
@@ -251,7 +256,8 @@ class FleetCollector:
         active = self._decide_due(chunk_len)
         actions = self.env_chunk[np.arange(self.n), np.minimum(self.step_in_chunk, chunk_len - 1)]
         # A shard whose agents all wait for the other shards' chunks steps none: its observations stay as they are.
-        obs, reward, terminated, truncated, info = step_some(self.venv, actions, active)
+        with charge("env"):
+            obs, reward, terminated, truncated, info = step_some(self.venv, actions, active)
         self.reward_acc += reward
         self.episode_return += reward
         self.step_in_chunk[active] += 1

@@ -19,6 +19,7 @@ from torch import Tensor
 from lerobot_dfx.devices import randn
 from lerobot_dfx.envs.step_some import can_step_some, step_some
 from lerobot_dfx.policies.frozen_base import FrozenBase, ObservationHistory
+from lerobot_dfx.timing import charge
 from lerobot_dfx.utils import wilson_interval
 
 
@@ -100,8 +101,9 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
         active = finished < quota
         # Envs past their quota are held, not stepped, where the vector env can hold them (a wrapped one, e.g. the
         # video recorder, steps them with `idle`): their episodes are never counted either way.
-        obs, reward, terminated, truncated, info = (step_some(venv, actions, active) if can_hold
-                                                    else venv.step(actions))
+        with charge("env"):
+            obs, reward, terminated, truncated, info = (step_some(venv, actions, active) if can_hold
+                                                        else venv.step(actions))
         returns += reward
         lengths[active] += 1
         ended = terminated | truncated

@@ -30,9 +30,15 @@ import torch
 from tqdm import tqdm
 
 from lerobot_dfx.rl.buffer import ReplayBuffer
+from lerobot_dfx.rl.keeper import BestPolicyKeeper, candidate, candidate_of_row
 from lerobot_dfx.rl.metrics import MetricsLog
 from lerobot_dfx.rl.tracking import run_trackers
+from lerobot_dfx.timing import RunTimer, use_timer
 from lerobot_dfx.utils import learner_threads, stream_seed, torch_threads
+
+BEST_DIR = "best"  # the run's best policy, beside the final one at the run folder's root
+SELECTION_EPISODES_SEED = 10_000  # + seed: the periodic evaluations' episodes, which choose the kept policies
+HELDOUT_EPISODES_SEED = 90_000  # + seed: the episodes the kept policies are reported on (no overlap below 80k envs)
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +54,8 @@ class LoopState:
     wall_offset: float = 0.0  # seconds spent by the run before it was resumed
     last: dict = field(default_factory=dict)  # the latest update's losses
     wandb_run_id: str = ""  # the W&B run this run logs to: a resumed run continues it
+    best: dict = field(default_factory=dict)  # the kept best policy's evaluation (rl/keeper.py), saved in best/
+    time_s: dict = field(default_factory=dict)  # seconds per phase and part before a resume (lerobot_dfx/timing.py)
 
 
 def sample_batch(online: ReplayBuffer, offline: ReplayBuffer | None, algo_cfg, generator) -> dict:
@@ -91,12 +99,17 @@ class Trainer:
         self.world, self.main, self.progress = ctx.world_size, ctx.is_main, progress
         self.learner_threads = learner_threads(cfg.learner_threads)  # the updates' CPU threads (collection: torch_threads)
         self.shard_seed = cfg.seed + 1000 * ctx.rank  # each shard's own envs, candidate noises and replay sampling
+        from lerobot_dfx.envs import get_task
+
+        self.metric = get_task(cfg.task).metric  # 'success' or 'return': what the kept policies are chosen by
         self._load_inputs()
         if replace and self.main:
             shutil.rmtree(out)
         self._make_learner()
         self.loop = LoopState(next_checkpoint=cfg.checkpoint_every)
         rows = self._restore() if resumed is not None else []
+        self.keeper = BestPolicyKeeper(self.modes_to_keep(), self.loop.best)
+        self.timer = RunTimer(self.loop.time_s)
         self._open_outputs(rows)
 
     # ---- setup ---------------------------------------------------------------------------------------------------
@@ -203,26 +216,34 @@ class Trainer:
         return self.collector.stats.env_steps * self.world
 
     def learn(self) -> dict:
-        cfg = self.cfg
-        try:
-            while True:
-                steps = self.env_steps
-                if steps >= self.loop.next_eval or steps >= cfg.total_env_steps:
-                    self.evaluate_and_checkpoint(steps)
-                    if steps >= cfg.total_env_steps:
-                        break
-                decisions, buffered, shards_without_rows = self.collect_step()
-                if decisions and buffered >= cfg.learning_starts and not shards_without_rows:
-                    self.train(decisions)
-        except RuntimeError as err:  # under torchrun, a collective failing means a shard died or cannot be reached
-            if self.world == 1:
-                raise
-            from lerobot_dfx.rl.distributed import fleet_lost
+        """The loop, then the policies, cards and summary saved (and pushed) before streams and trackers close: a
+        viewer or tracker that cannot be reached costs a bounded wait at the end, never the run's results."""
+        with use_timer(self.timer):
+            try:
+                self.run_loop()
+                return self.finish()
+            except RuntimeError as err:  # under torchrun, a collective failing means a shard died or cannot be reached
+                if self.world == 1:
+                    raise
+                from lerobot_dfx.rl.distributed import fleet_lost
 
-            raise fleet_lost(self.ctx, err, self.env_steps, self.ckpt_dir) from err
-        finally:
-            self.close()
-        return self.finish()
+                raise fleet_lost(self.ctx, err, self.env_steps, self.ckpt_dir) from err
+            finally:
+                self.close()
+
+    def run_loop(self) -> None:
+        cfg = self.cfg
+        while True:
+            steps = self.env_steps
+            if steps >= self.loop.next_eval or steps >= cfg.total_env_steps:
+                self.evaluate_and_checkpoint(steps)
+                if steps >= cfg.total_env_steps:
+                    return
+            with self.timer.phase("collect"):
+                decisions, buffered, shards_without_rows = self.collect_step()
+            if decisions and buffered >= cfg.learning_starts and not shards_without_rows:
+                with self.timer.phase("learn"):
+                    self.train(decisions)
 
     def collect_step(self) -> tuple[int, int, int]:
         """One env step of the fleet; the finished decisions' rows into the buffer. Returns the fleet's number of
@@ -279,16 +300,18 @@ class Trainer:
     def evaluate_and_checkpoint(self, steps: int) -> None:
         cfg = self.cfg
         if self.main:
-            self.evaluate(steps)
+            with self.timer.phase("eval"):
+                self.evaluate(steps)
         self.loop.next_eval += cfg.eval_every
         if cfg.checkpoint_every and (steps >= self.loop.next_checkpoint or steps >= cfg.total_env_steps):
             while self.loop.next_checkpoint <= steps:
                 self.loop.next_checkpoint += cfg.checkpoint_every
-            self.checkpoint()
+            with self.timer.phase("checkpoint"):
+                self.checkpoint()
 
     def evaluate(self, steps: int) -> dict:
         """One evaluation per mode of cfg.eval_modes; the first mode's figures are the row's eval_success_rate."""
-        cfg, per_mode = self.cfg, {}
+        cfg, per_mode, candidates = self.cfg, {}, []
         self.agent.eval()
         for mode, policy in self.policies.items():
             if cfg.eval_videos:  # the recorder writes this evaluation's videos here
@@ -296,35 +319,84 @@ class Trainer:
             # Every evaluation of every method of a seed runs the same episodes: the same env seeds and the same
             # noise stream from its start (common random numbers: differences are the policies', not the draws').
             policy.generator.manual_seed(self.eval_noise_seed)
-            ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=10_000 + cfg.seed,
+            ev = evaluate_policy(policy, self.eval_venv, cfg.eval_episodes, seed=SELECTION_EPISODES_SEED + cfg.seed,
                                  progress=f"eval {mode} at {steps}" if self.progress else None)
             per_mode.update({f"eval_{mode}_success_rate": ev["success_rate"], f"eval_{mode}_success_lo": ev["success_ci95"][0],
                         f"eval_{mode}_success_hi": ev["success_ci95"][1], f"eval_{mode}_return": ev["return_mean"],
-                        f"eval_{mode}_env_faults": ev["env_faults"]})
+                        f"eval_{mode}_env_faults": ev["env_faults"], f"eval_{mode}_return_std": ev["return_std"]})
+            if mode in self.keeper.modes:
+                candidates.append(candidate(steps, mode, ev, self.metric))
         self.agent.train()
         first = cfg.eval_modes[0]
         headline = {f"eval_{k}": per_mode[f"eval_{first}_{k}"]
                     for k in ("success_rate", "success_lo", "success_hi", "return", "env_faults")}
-        row = {"env_steps": steps, "wall_s": round(time.time() - self.t0, 1), **headline, **per_mode,
-               **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates}
+        wall = time.time() - self.t0
+        row = {"env_steps": steps, "wall_s": round(wall, 1), **headline, "eval_episodes": cfg.eval_episodes, **per_mode,
+               **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates,
+               **self.timer.snapshot(wall)}
         if self.collector.refresher is not None:  # how far the TD target's a' lag the actor, in refreshes
             row["next_chunk_age"] = self.collector.refresher.mean_age()
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
+        self.keep_if_best(candidates)
+        row["best_env_steps"] = self.keeper.best.env_steps
         self.metrics.write(row)
         self.stream.log_scalars(row)
         self.trackers.log(row)
-        self.bar.set_postfix(eval_success=f"{row['eval_success_rate']:.2f}")
+        self.bar.set_postfix(eval_success=f"{row['eval_success_rate']:.2f}", **self.time_postfix(row))
         log.info("env steps %d: eval success %s", steps,
                  ", ".join(f"{m} {row[f'eval_{m}_success_rate']:.3f}" for m in cfg.eval_modes))
         return row
 
+    def modes_to_keep(self) -> list[str]:
+        """The modes a kept policy may act in: every evaluated mode under policy_mode=best, else the one asked."""
+        return list(self.cfg.eval_modes) if self.cfg.policy_mode == "best" else [self.cfg.policy_mode]
+
+    def keep_if_best(self, candidates) -> None:
+        """Save the evaluated policy to best/ when it beats the kept one (rl/keeper.py)."""
+        from lerobot_dfx.policies.finetuned import save_finetuned
+
+        won = self.keeper.offer(candidates)
+        if won is None:
+            return
+        with self.timer.phase("save"):
+            save_finetuned(self.out / BEST_DIR, self.agent, self.policy_config(won.mode, "best", won), self.dims,
+                           rows=[])
+        log.info("best policy so far: %s mode at %d env steps (%.3f, lower 95%% bound %.3f), saved in %s",
+                 won.mode, won.env_steps, won.score, won.lower, self.out / BEST_DIR)
+
+    def policy_config(self, mode: str, which: str, kept, heldout: dict | None = None) -> dict:
+        """run_config of a saved policy: how it acts, and which of the run's policies it is with its figures."""
+        from dataclasses import asdict as as_dict
+
+        return {**self.run_config, "policy_mode_deployed": mode,
+                "kept_policy": {"which": which, "mode": mode, "selection": as_dict(kept) if kept else None,
+                                "heldout": heldout}}
+
+    @staticmethod
+    def time_postfix(row: dict) -> dict:
+        """The progress bar's shares of the wall time so far (LeRobot's trainers show data_s / updt_s)."""
+        names = {"collect": "data", "learn": "updt", "eval": "eval"}
+        return {f"{short}%": f"{100 * row.get(f'time_{phase}_frac', 0.0):.0f}" for phase, short in names.items()}
+
     def checkpoint(self) -> None:
         from lerobot_dfx.rl.checkpoint import learner_state, save_checkpoint
 
+        self.loop.best, self.loop.time_s = self.keeper.state(), self.timer.totals()
         rows = self.metrics.rows if self.main else []
         state = learner_state(self.agent, self.explorer, self.buffer, self.nstep, self.collector, self.streams,
                               {**asdict(self.loop), "wall_offset": time.time() - self.t0}, rows)
-        save_checkpoint(self.ckpt_dir, self.collector.stats.env_steps, state)
+        save_checkpoint(self.ckpt_dir, self.collector.stats.env_steps, state,
+                        extra=self.write_pretrained_model if self.main else None)
+
+    def write_pretrained_model(self, folder: Path) -> None:
+        """The policy as it stands, in a checkpoint's pretrained_model/ (LeRobot's layout, lerobot-eval loads it)."""
+        from lerobot_dfx.policies.finetuned import save_finetuned
+
+        mode = self.deployed_mode()
+        save_finetuned(folder / "pretrained_model", self.agent,
+                       self.policy_config(mode, "checkpoint", candidate_of_row(self.metrics.rows[-1], mode,
+                                                                              self.metric)),
+                       self.dims, card=False)
 
     # ---- the end -------------------------------------------------------------------------------------------------
     def close(self) -> None:
@@ -339,25 +411,61 @@ class Trainer:
             self.eval_venv.close()
 
     def finish(self) -> dict:
-        """Shard 0 saves the finetuned policy and the summary (and pushes it); the other shards wait for it."""
-        from lerobot_dfx.policies.finetuned import save_finetuned
-
+        """Shard 0 saves the final policy (the run folder's root), evaluates it and the best one (best/) on episodes
+        of their own, writes both cards and the summary, and pushes `push_policy`; the other shards wait for it."""
         if not self.main:
             self.ctx.barrier()  # the shared learner is the same on every shard
             return {"output_dir": str(self.out), "rank": self.ctx.rank, "env_steps": self.env_steps}
-        self.run_config["policy_mode_deployed"] = self.deployed_mode()
-        (self.out / "run_config.json").write_text(json.dumps(self.run_config, indent=2))
-        save_finetuned(self.out, self.agent, self.run_config, self.dims)
-        summary = self.summary()
+        final_mode, best = self.deployed_mode(), self.keeper.best
+        final = candidate_of_row(self.metrics.rows[-1], final_mode, self.metric)
+        with self.timer.phase("eval"):
+            final_heldout = self.heldout_eval(final_mode, "final")
+            same = (best.env_steps, best.mode) == (final.env_steps, final.mode)
+            best_heldout = final_heldout if same else self.heldout_eval(best.mode, "best", self.out / BEST_DIR)
+        with self.timer.phase("save"):
+            self.save_policies(final, final_heldout, best, best_heldout)
+        summary = self.summary(final_heldout, best_heldout)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         if self.world > 1:
             self.ctx.barrier()
         if self.cfg.push_to_hub:
             from lerobot_dfx.policies.finetuned import push_to_finetuned
 
-            summary["hub_url"] = push_to_finetuned(self.out, self.cfg.repo_id, private=self.cfg.private)
-            log.info("pushed %s to %s", self.out, summary["hub_url"])
+            folder = self.out / BEST_DIR if self.cfg.push_policy == "best" else self.out
+            summary["hub_url"] = push_to_finetuned(folder, self.cfg.repo_id, private=self.cfg.private)
+            log.info("pushed the %s policy (%s) to %s", self.cfg.push_policy, folder, summary["hub_url"])
         return summary
+
+    def save_policies(self, final, final_heldout, best, best_heldout) -> None:
+        """The final policy at the run folder's root, the best one's card with its held-out figure in best/."""
+        from lerobot_dfx.policies.finetuned import save_finetuned, write_card_of
+
+        self.run_config["policy_mode_deployed"] = final.mode
+        (self.out / "run_config.json").write_text(json.dumps(self.run_config, indent=2))
+        save_finetuned(self.out, self.agent, self.policy_config(final.mode, "final", final, final_heldout), self.dims)
+        write_card_of(self.out / BEST_DIR, self.policy_config(best.mode, "best", best, best_heldout),
+                      rows=self.metrics.rows)
+
+    def heldout_eval(self, mode: str, which: str, weights: Path | None = None) -> dict | None:
+        """The policy (the agent as it is, or the weights of a saved policy folder) in `mode` on final_eval_episodes
+        episodes other than the selection ones, with a noise stream of their own; None when final_eval_episodes=0."""
+        from lerobot_dfx.policies.finetuned import FinetunedPolicy, load_agent_weights
+
+        cfg = self.cfg
+        if not cfg.final_eval_episodes:
+            return None
+        agent = self.agent if weights is None else load_agent_weights(self.agent, weights)
+        policy = FinetunedPolicy(self.base, agent.eval(), seed=stream_seed(cfg.seed, "heldout_noise"), mode=mode)
+        if cfg.eval_videos:
+            self.eval_venv.expect(self.out / "videos" / "heldout" / which, cfg.final_eval_episodes)
+        ev = evaluate_policy(policy, self.eval_venv, cfg.final_eval_episodes, seed=HELDOUT_EPISODES_SEED + cfg.seed,
+                             progress=f"held-out eval of the {which} policy" if self.progress else None)
+        self.agent.train()
+        lo, hi = ev["success_ci95"]
+        log.info("%s policy (%s) on %d held-out episodes: success %.3f (%.3f-%.3f), return %.3f", which, mode,
+                 ev["episodes"], ev["success_rate"], lo, hi, ev["return_mean"])
+        return {"episodes": ev["episodes"], "success_rate": ev["success_rate"], "success_lo": lo, "success_hi": hi,
+                "return_mean": ev["return_mean"], "return_std": ev["return_std"]}
 
     def deployed_mode(self) -> str:
         """How the saved policy acts: cfg.policy_mode, or for 'best' the mode with the higher final evaluation
@@ -370,17 +478,33 @@ class Trainer:
         final = self.metrics.rows[-1]
         return max(self.cfg.eval_modes, key=lambda m: (final[f"eval_{m}_{key}"], -self.cfg.eval_modes.index(m)))
 
-    def summary(self) -> dict:
-        from lerobot_dfx.envs import get_task
-
+    def summary(self, final_heldout: dict | None = None, best_heldout: dict | None = None) -> dict:
+        """summary.json: the curve's ends (the first eval mode, selection episodes), each kept policy with its own
+        mode and figures, and where the run's time went."""
         cfg, rows = self.cfg, self.metrics.rows
         first, final = rows[0], rows[-1]
+        wall = time.time() - self.t0
+        final_mode = self.run_config["policy_mode_deployed"]
+        policies = {"final": {"folder": ".", **policy_figures(candidate_of_row(final, final_mode, self.metric),
+                                                              final_heldout)},
+                    "best": {"folder": BEST_DIR, **policy_figures(self.keeper.best, best_heldout)}}
         return {"output_dir": str(self.out), "final_eval_success_rate": final["eval_success_rate"],
                 "initial_eval_success_rate": first["eval_success_rate"],
                 "final_eval_return": final["eval_return"], "initial_eval_return": first["eval_return"],
-                "metric": get_task(cfg.task).metric, "env_steps": final["env_steps"],
-                "updates": self.loop.updates, "wall_s": round(time.time() - self.t0, 1), "preset": cfg.method,
+                "metric": self.metric, "env_steps": final["env_steps"],
+                "updates": self.loop.updates, "wall_s": round(wall, 1), "preset": cfg.method,
                 "algo": cfg.algo, "resumed_from": None if self.resumed is None else self.resumed[0] * self.world,
-                "world_size": self.world, "policy_mode": self.run_config["policy_mode_deployed"],
+                "world_size": self.world, "policy_mode": final_mode, "policies": policies,
+                "pushed_policy": cfg.push_policy if cfg.push_to_hub else None, "time": self.timer.snapshot(wall),
                 **{f"final_eval_{m}_success_rate": final[f"eval_{m}_success_rate"] for m in cfg.eval_modes},
                 **{f"initial_eval_{m}_success_rate": first[f"eval_{m}_success_rate"] for m in cfg.eval_modes}}
+
+
+def policy_figures(kept, heldout: dict | None) -> dict:
+    """A kept policy's summary entry: its mode and step, its selection figure, and its held-out one."""
+    from dataclasses import asdict as as_dict
+
+    entry = {"mode": kept.mode, "env_steps": kept.env_steps, "selection": as_dict(kept), "heldout": heldout}
+    entry["success_rate"] = (heldout or {}).get("success_rate", kept.success_rate)
+    entry["figure_from"] = "held-out episodes" if heldout else "selection episodes (biased upwards)"
+    return entry

@@ -76,6 +76,12 @@ class EpisodeVideoRecorder(gym.vector.VectorWrapper):
         self.written: list[dict] = []  # {"path", "success", "length"} of each video written, in results order
         self._reset_counts()
 
+    def expect(self, folder: str | Path, num_episodes: int) -> None:
+        """The next evaluation's video folder and episode count (a held-out evaluation may run another count)."""
+        from lerobot_dfx.rl.rollout import episode_quota
+
+        self.folder, self.quota = Path(folder), episode_quota(num_episodes, self.num_envs)
+
     def _reset_counts(self) -> None:
         self.finished = np.zeros(self.num_envs, dtype=int)
         self.counted = 0  # episodes run_episodes has counted so far (the next one's results index)

@@ -62,13 +62,16 @@ def resolve_base_dir(config: DfxFinetunedConfig, folder: Path | None) -> Path:
 
 
 def copy_policy_files(src: Path, dst: Path, only_processors: bool = False) -> list[str]:
-    """Copy a LeRobot policy folder's JSON and safetensors files (the processors only, if asked)."""
+    """Copy what loading a LeRobot policy folder reads: config.json, model.safetensors and the processors' JSON and
+    safetensors (the processors only, if asked). Nothing else: a base folder's other files (a pretraining summary,
+    lerobot-train's train_config.json) name the machine that made it, and a finetuned policy is shared."""
     dst.mkdir(parents=True, exist_ok=True)
     copied = []
     for f in sorted(src.iterdir()):
         if not f.is_file() or f.suffix not in POLICY_FILE_SUFFIXES:
             continue
-        if only_processors and not f.name.startswith(("policy_preprocessor", "policy_postprocessor")):
+        processor = f.name.startswith(("policy_preprocessor", "policy_postprocessor"))
+        if not processor and (only_processors or f.name not in ("config.json", WEIGHTS_NAME)):
             continue
         if (dst / f.name).resolve() != f.resolve():
             shutil.copyfile(f, dst / f.name)
