@@ -47,6 +47,20 @@ def test_every_task_speaks_lerobot_features_and_repeats_with_a_seed(task):
         env.close()
 
 
+def test_a_reset_seed_alone_decides_a_robosuite_episode():
+    """Two envs made apart (as a run's env processes are) start the same episode from the same seed: robosuite draws
+    the model's random parts (Lift's cube size) when the env is made, from a Generator that is seeded then."""
+    envs = [make_env("robomimic_lift") for _ in range(2)]
+    try:
+        first, second = (env.reset(seed=10_000)[0] for env in envs)
+        assert _same(first, second)
+        sizes = [env._env.cube.size for env in envs]
+        assert np.array_equal(*sizes), sizes
+    finally:
+        for env in envs:
+            env.close()
+
+
 def test_robomimic_success_is_any_successful_step_and_sparse():
     env = make_env("robomimic_lift", terminate_on_success=False, max_episode_steps=5)
     env.reset(seed=0)

@@ -81,6 +81,9 @@ def _import_robosuite():
     return robosuite
 
 
+MODEL_SEED = 0  # robosuite's Generator while it builds the model (see _suite_make)
+
+
 def _suite_make(cfg: RobosuiteTaskConfig, render: bool = False):
     robosuite = _import_robosuite()
     from robosuite.controllers import load_composite_controller_config
@@ -95,7 +98,12 @@ def _suite_make(cfg: RobosuiteTaskConfig, render: bool = False):
         control_freq=cfg.control_freq,
         horizon=cfg.max_episode_steps,
         ignore_done=True,  # the time limit is ours (truncated, not terminal)
-        hard_reset=False,  # rebuilding the MuJoCo model at every reset costs ~0.5 s and changes nothing here
+        hard_reset=False,  # rebuilding the MuJoCo model at every reset costs ~0.5 s: the model is built once
+        # ... so its random parts (e.g. Lift's cube size, drawn in [0.020, 0.022]) are drawn once, when the env is made,
+        # from robosuite's own Generator: seeded here, every process builds the same model and a reset seed alone
+        # decides an episode (the same evaluation episodes for every run of a seed). Unseeded, each env process had
+        # its own cube. Override with --env_kwargs='{"seed": <int>}'.
+        seed=MODEL_SEED,
     )
     if cfg.cameras:
         kwargs.update(camera_names=list(cfg.cameras), camera_heights=cfg.camera_size, camera_widths=cfg.camera_size)
