@@ -8,5 +8,6 @@ output_dir: outputs/sweeps/can_compare
 tasks:
   robomimic_can:
     config_path: configs/dsrl/can_cpu.yaml
+    final_eval_episodes: 0  # the curves are compared, not the kept policies: no held-out evaluations (~5-10 min a run)
 presets: [vanilla, dfexpense, maxq]
 seeds: [0, 1, 2]

@@ -10,6 +10,7 @@ output_dir: outputs/sweeps/lift_compare
 tasks:
   robomimic_lift:
     config_path: configs/dsrl/lift_cpu.yaml
+    final_eval_episodes: 0  # the curves are compared, not the kept policies: no held-out evaluations (~5-10 min a run)
     base.path: docs/results/lift_compare/base
 presets: [vanilla, dfexpense, maxq]
 seeds: [0, 1, 2, 3, 4]

@@ -6,5 +6,6 @@ output_dir: outputs/sweeps/lift_resfit
 tasks:
   robomimic_lift:
     config_path: configs/resfit/lift_cpu.yaml
+    final_eval_episodes: 0  # the curves are compared, not the kept policies: no held-out evaluations (~5-10 min a run)
 presets: [vanilla, dfexpense]
 seeds: [0, 1, 2]
