@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -170,7 +171,10 @@ def start_wandb(cfg: WandBConfig, run_dir: Path, run_config: dict, *, name: str,
             tags=[t[:TAG_LENGTH] for t in tags] if cfg.add_tags else None, dir=str(run_dir), config=run_config,
             job_type="finetune", resume="allow" if (resumed or run_id) else None, mode=cfg.mode, save_code=False,
             # console='off': no wrapping of the process's stdout/stderr (tqdm's bars, the CLI's own output)
-            settings=wandb.Settings(silent=True, console="off", **finish_timeout(wandb, cfg.finish_timeout_s)),
+            # offline (the flag or WANDB_MODE): finish writes local files only, which no timeout should cut short
+            settings=wandb.Settings(silent=True, console="off", **({} if (cfg.mode or os.environ.get("WANDB_MODE"))
+                                                                   in ("offline", "disabled", "dryrun")
+                                                                   else finish_timeout(wandb, cfg.finish_timeout_s))),
         )
     except wandb.errors.Error as err:  # no login, an unknown entity, no network: one line, not wandb's traceback
         raise ConfigError(f"--wandb: W&B could not start the run ({err}); log in (`wandb login` or WANDB_API_KEY), "
