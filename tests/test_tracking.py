@@ -151,7 +151,7 @@ def test_a_resumed_tensorboard_log_hides_the_rows_logged_after_the_checkpoint(tm
 
 
 def test_the_wandb_finish_wait_is_bounded(tiny_base_dir, tmp_path, capsys):
-    """Issue 28: `run.finish()` waits at most --wandb.finish_timeout_s (wandb's finish_timeout; its default, 0,
+    """`run.finish()` waits at most --wandb.finish_timeout_s (wandb's finish_timeout; its default, 0,
     waits forever on a server that cannot be reached); 0 is refused like any bad field."""
     import wandb
 
@@ -166,3 +166,34 @@ def test_the_wandb_finish_wait_is_bounded(tiny_base_dir, tmp_path, capsys):
     assert main(tiny_args(tiny_base_dir, tmp_path / "run") + ["--wandb.finish_timeout_s=-1"]) == 2
     assert "--wandb.finish_timeout_s=-1.0: must be a finite number > 0" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_an_unreachable_wandb_server_is_a_quick_one_line_error(tiny_base_dir, tmp_path, monkeypatch, capsys):
+    """wandb.init waits many minutes on a server that takes no connection: the run checks first, within seconds, and
+    fails before anything is trained; offline runs and runs behind a proxy are not checked."""
+    import socket
+    import time
+
+    from lerobot_dfx.errors import ConfigError
+    from lerobot_dfx.rl.tracking import WandBConfig, check_wandb_server, wandb_online
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    for var in ("WANDB_MODE", *("HTTPS_PROXY", "https_proxy", "HTTP_PROXY", "http_proxy", "ALL_PROXY", "all_proxy")):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("WANDB_BASE_URL", f"http://127.0.0.1:{port}")
+    monkeypatch.setenv("WANDB_API_KEY", FAKE_KEY)
+    for var in ("WANDB_DIR", "WANDB_CACHE_DIR", "WANDB_CONFIG_DIR", "WANDB_DATA_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / var.lower()))
+    assert wandb_online(WandBConfig()) and not wandb_online(WandBConfig(mode="offline"))
+    start = time.monotonic()
+    with pytest.raises(ConfigError, match=rf"the W&B server http://127.0.0.1:{port} cannot be reached"):
+        check_wandb_server(timeout_s=2)
+    assert time.monotonic() - start < 5
+    out = tmp_path / "run"
+    assert main(tiny_args(tiny_base_dir, out) + ["--wandb.enable=true", "--wandb.mode=online"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--wandb.mode=offline" in err[0] and not out.exists()  # before anything is written
+    monkeypatch.setenv("HTTPS_PROXY", "http://proxy.invalid:3128")
+    check_wandb_server(timeout_s=2)  # behind a proxy: not this machine's connection to judge

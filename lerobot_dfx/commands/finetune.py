@@ -347,6 +347,11 @@ def finetune(cfg: FinetuneConfig, progress: bool = True) -> dict:
         from lerobot_dfx.hub.push import resolve_token
 
         resolve_token()
+    if cfg.wandb.enable:  # and now, not minutes into wandb.init, when its server cannot be reached
+        from lerobot_dfx.rl.tracking import check_wandb_server, wandb_online
+
+        if wandb_online(cfg.wandb):
+            check_wandb_server()
     from lerobot_dfx.rl.trainer import Trainer
 
     ctx = open_fleet(cfg)

@@ -159,22 +159,50 @@ def finish_timeout(wandb, seconds: float) -> dict:
     return {"finish_timeout": seconds, "finish_timeout_raises": True}
 
 
+LOCAL_WANDB_MODES = ("offline", "disabled", "dryrun")
+REACH_TIMEOUT_S = 5.0  # the TCP connect to the W&B server before wandb.init, which can hang on an unreachable one
+PROXY_VARIABLES = ("HTTPS_PROXY", "https_proxy", "HTTP_PROXY", "http_proxy", "ALL_PROXY", "all_proxy")
+
+
+def wandb_online(cfg: WandBConfig) -> bool:
+    """Whether the run talks to a W&B server (the flag, else WANDB_MODE, else online)."""
+    return (cfg.mode or os.environ.get("WANDB_MODE") or "online") not in LOCAL_WANDB_MODES
+
+
+def check_wandb_server(timeout_s: float = REACH_TIMEOUT_S) -> None:
+    """ConfigError, within timeout_s, when the W&B server (WANDB_BASE_URL, default api.wandb.ai) takes no TCP
+    connection: wandb.init itself waits on such a server for many minutes, whatever its init_timeout. Skipped behind a
+    proxy (the proxy, not this machine, reaches the server)."""
+    import socket
+    from urllib.parse import urlparse
+
+    if any(os.environ.get(v) for v in PROXY_VARIABLES):
+        return
+    url = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai"))
+    port = url.port or (443 if url.scheme == "https" else 80)
+    try:
+        socket.create_connection((url.hostname, port), timeout=timeout_s).close()
+    except OSError as err:
+        raise ConfigError(f"--wandb: the W&B server {url.geturl()} cannot be reached ({err.strerror or err}); pass "
+                          "--wandb.mode=offline (then `wandb sync <run>/wandb`) or check the network") from None
+
+
 def start_wandb(cfg: WandBConfig, run_dir: Path, run_config: dict, *, name: str, tags: list[str],
                 run_id: str | None, resumed: bool):
     """wandb.init as LeRobot's WandBLogger calls it: the run folder as dir, the config, resume='allow' with the
     kept id (a run resumed offline, or that never reached the server, is created rather than refused)."""
     import wandb
 
+    online = wandb_online(cfg)  # the server was checked before the run began (check_wandb_server)
     try:
         run = wandb.init(
             id=run_id, project=cfg.project, entity=cfg.entity, name=name, notes=cfg.notes,
             tags=[t[:TAG_LENGTH] for t in tags] if cfg.add_tags else None, dir=str(run_dir), config=run_config,
             job_type="finetune", resume="allow" if (resumed or run_id) else None, mode=cfg.mode, save_code=False,
-            # console='off': no wrapping of the process's stdout/stderr (tqdm's bars, the CLI's own output)
-            # offline (the flag or WANDB_MODE): finish writes local files only, which no timeout should cut short
-            settings=wandb.Settings(silent=True, console="off", **({} if (cfg.mode or os.environ.get("WANDB_MODE"))
-                                                                   in ("offline", "disabled", "dryrun")
-                                                                   else finish_timeout(wandb, cfg.finish_timeout_s))),
+            # console='off': no wrapping of the process's stdout/stderr (tqdm's bars, the CLI's own output);
+            # offline, finish writes local files only, which no timeout should cut short
+            settings=wandb.Settings(silent=True, console="off",
+                                    **(finish_timeout(wandb, cfg.finish_timeout_s) if online else {})),
         )
     except wandb.errors.Error as err:  # no login, an unknown entity, no network: one line, not wandb's traceback
         raise ConfigError(f"--wandb: W&B could not start the run ({err}); log in (`wandb login` or WANDB_API_KEY), "
