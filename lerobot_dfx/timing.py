@@ -35,6 +35,7 @@ class RunTimer:
         self.seconds: dict[str, float] = defaultdict(float, offset or {})
         self._phase: str | None = None
         self._part_open = False
+        self._open: list[tuple[str, float]] = []  # (phase, start) of each open phase, outermost first
 
     @contextmanager
     def phase(self, name: str) -> Iterator[None]:
@@ -42,10 +43,12 @@ class RunTimer:
             raise ValueError(f"phase must be one of {PHASES}, got {name!r}")
         outer, self._phase, part_open = self._phase, name, self._part_open
         self._part_open, start = False, time.perf_counter()
+        self._open.append((name, start))
         try:
             yield
         finally:
             elapsed = time.perf_counter() - start
+            self._open.pop()
             self.seconds[name] += elapsed
             if outer is not None:  # a phase inside another (saving the best policy during an evaluation): its own
                 self.seconds[outer] -= elapsed
@@ -64,11 +67,20 @@ class RunTimer:
             self._part_open = False
 
     def totals(self) -> dict[str, float]:
-        return dict(self.seconds)
+        """Seconds so far, the open phases' time up to now included (a snapshot taken during an evaluation counts
+        the evaluation so far, as its parts do)."""
+        seconds, now = defaultdict(float, self.seconds), time.perf_counter()
+        inner = 0.0
+        for name, start in reversed(self._open):
+            elapsed = now - start
+            seconds[name] += elapsed - inner
+            inner = elapsed
+        return dict(seconds)
 
     def snapshot(self, wall_s: float | None = None) -> dict[str, float]:
         """time_<phase>_s, time_<phase>_<part>_s and each phase's fraction of `wall_s` (default: the phases' sum)."""
-        phases = {p: self.seconds.get(p, 0.0) for p in PHASES}
+        seconds = self.totals()
+        phases = {p: seconds.get(p, 0.0) for p in PHASES}
         wall = wall_s if wall_s and wall_s > 0 else sum(phases.values()) or 1.0
         row = {}
         for p, s in phases.items():
@@ -77,7 +89,7 @@ class RunTimer:
             row[f"time_{p}_s"] = round(s, 3)
             row[f"time_{p}_frac"] = round(s / wall, 4)
             for part in PARTS:
-                if (ps := self.seconds.get(f"{p}/{part}", 0.0)) > 0:
+                if (ps := seconds.get(f"{p}/{part}", 0.0)) > 0:
                     row[f"time_{p}_{part}_s"] = round(ps, 3)
         return row
 

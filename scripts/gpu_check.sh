@@ -128,6 +128,13 @@ timeout "${BENCH_TIMEOUT:-300}" "$PY" scripts/bench_learner.py --device="$DEVICE
 rc=${PIPESTATUS[0]}
 record "bench_learner" "$t" "$rc"
 
+# ---- (c) a Hub-sized base (DiffusionConfig defaults: ResNet-18, U-Net 512/1024/2048) through finetune and lerobot-eval
+t=$(now)
+timeout "${HUB_TIMEOUT:-600}" "$PY" scripts/bench_hub_base.py --device="$DEVICE" --out="$RESULTS/hub_sized" 2>&1 \
+  | grep -v "it/s\|ep/s" | tee "$RESULTS/bench_hub_base.txt"
+rc=${PIPESTATUS[0]}
+record "bench_hub_base" "$t" "$rc"
+
 echo "gpu_check: timings (also in $TIMINGS):"
 cat "$TIMINGS"
 [ "$status" = 0 ] && echo "gpu_check: OK" || echo "gpu_check: FAILED (see above)"

@@ -54,20 +54,27 @@ def test_timer_charges_parts_to_the_open_phase_once_and_nothing_without_a_timer(
         with charge("env"):
             time.sleep(0.02)
             with charge("base"):  # inside another part: not charged twice
-                time.sleep(0.05)
+                time.sleep(0.2)
         with charge("base"):
             time.sleep(0.01)
     seconds, row = timer.totals(), timer.snapshot()
-    assert seconds["collect/env"] >= 0.07 and 0.01 <= seconds["collect/base"] < 0.05
+    assert seconds["collect/env"] >= 0.22 and 0.01 <= seconds["collect/base"] < 0.2
     assert seconds["collect"] >= seconds["collect/env"] + seconds["collect/base"]
     assert row["time_collect_frac"] == 1.0 and "time_learn_s" not in row
+    start = time.perf_counter()
     with use_timer(timer), timer.phase("eval"):
         time.sleep(0.02)
         with timer.phase("save"), charge("base"):  # a phase inside another counts for itself
             time.sleep(0.03)
-    seconds = timer.totals()
-    assert 0.02 <= seconds["eval"] < 0.05 and seconds["save"] >= 0.03 and seconds["save/base"] >= 0.03
+    total, seconds = time.perf_counter() - start, timer.totals()
+    assert seconds["eval"] >= 0.02 and seconds["save"] >= 0.03 and seconds["save/base"] >= 0.03
+    assert seconds["eval"] + seconds["save"] <= total + 1e-6  # not counted twice
     assert "eval/base" not in seconds
+    with use_timer(timer), timer.phase("eval"):  # a snapshot inside a phase counts it so far, as its parts
+        with charge("base"):
+            time.sleep(0.02)
+        inside = timer.snapshot()
+        assert inside["time_eval_s"] >= inside["time_eval_base_s"] and inside["time_eval_s"] >= seconds["eval"] + 0.02 - 1e-3
     resumed = RunTimer(timer.totals())
     assert resumed.snapshot()["time_collect_s"] == row["time_collect_s"]
 
@@ -107,7 +114,8 @@ def test_every_run_says_where_its_time_went(tiny_run):
         assert last[key] > 0, key
     assert "time_collect_scoring_s" in last  # dfexpense scores its candidates (a few ms in a run this small)
     assert sum(v for k, v in last.items() if k.endswith("_frac")) <= 1.0 + 1e-6
-    assert last["time_collect_env_s"] + last["time_collect_base_s"] <= last["time_collect_s"]
+    for phase in ("collect", "eval"):  # a row is written during an evaluation: its parts and it, both so far
+        assert sum(last.get(f"time_{phase}_{p}_s", 0) for p in ("base", "env", "scoring")) <= last[f"time_{phase}_s"]
     summary = json.loads((tiny_run.dir / "summary.json").read_text())
     assert summary["time"]["time_learn_s"] >= last["time_learn_s"]
     assert "## Where the time went" in (tiny_run.dir / "README.md").read_text()
