@@ -128,7 +128,7 @@ def main() -> None:
     row = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[-1])
     decisions, updates = max(1, row.get("decisions", 0)), max(1, row.get("updates", 0))
     print(f"finetune: {args.steps} env steps in {wall:.0f} s wall, peak memory {peak:.2f} GB; collection "
-          f"{row.get('time_collect_s', 0):.1f} s for {decisions} agent decisions ({row.get('time_collect_s', 0) / decisions:.2f}"
+          f"{row.get('time_collect_s', 0):.1f} s for {decisions} decisions ({row.get('time_collect_s', 0) / decisions:.2f}"
           f" s each, the base {row.get('time_collect_base_s', 0):.1f} s), {row.get('updates', 0)} updates in "
           f"{row.get('time_learn_s', 0):.1f} s ({row.get('time_learn_s', 0) / updates:.3f} s each)")
     eval_wall, eval_peak, _ = timed([str(bin_dir / "lerobot-eval"), f"--policy.path={run_dir}",
