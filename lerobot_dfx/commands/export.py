@@ -71,16 +71,6 @@ def _algorithm_config(run_config: dict):
     return {"dsrl": DSRLConfig, "resfit": ResFiTConfig}[run_config["algo"]](**fields)
 
 
-def _mode(policy_mode: str, rows: list[dict], eval_modes: list[str]) -> str:
-    if policy_mode != "best":
-        return policy_mode
-    last = rows[-1] if rows else {}
-    scored = [m for m in eval_modes if f"eval_{m}_success_rate" in last]
-    if not scored:
-        return eval_modes[0] if eval_modes else "stochastic"
-    return max(scored, key=lambda m: (last[f"eval_{m}_success_rate"], -scored.index(m)))
-
-
 def export(cfg: ExportConfig) -> dict:
     from dataclasses import asdict
 
@@ -89,7 +79,7 @@ def export(cfg: ExportConfig) -> dict:
     from lerobot_dfx.policies.finetuned import agent_dims, save_finetuned
     from lerobot_dfx.policies.frozen_base import FrozenBase
     from lerobot_dfx.rl.checkpoint import load_agent_state, read_checkpoint, read_run_config, resolve_checkpoint
-    from lerobot_dfx.rl.keeper import candidate_of_row
+    from lerobot_dfx.rl.keeper import candidate_of_row, deployed_mode_of_row
 
     folder = resolve_checkpoint(Path(cfg.checkpoint).expanduser())
     out = Path(cfg.output_dir).expanduser()
@@ -104,8 +94,10 @@ def export(cfg: ExportConfig) -> dict:
     agent = make_agent(_algorithm_config(run_config), dims)
     load_agent_state(agent, state["agent"])
     rows = [r for r in state.get("metrics_rows", []) if "eval_success_rate" in r]
-    mode = _mode(cfg.policy_mode, rows, run_config.get("eval_modes", ["stochastic"]))
-    kept = candidate_of_row(rows[-1], mode, get_task(run_config["task"]).metric) if rows else None
+    metric = get_task(run_config["task"]).metric
+    mode = deployed_mode_of_row(rows[-1] if rows else {}, cfg.policy_mode, run_config.get("eval_modes", ["stochastic"]),
+                                metric)
+    kept = candidate_of_row(rows[-1], mode, metric) if rows else None
     bundled = base_dir == run_dir / "base"  # else the run's own reference, kept so a hub id stays one
     base_ref = {**run_config["base"], "path": str(base_dir) if bundled else run_config["base"]["path"]}
     policy_config = {**run_config, "base": base_ref, "policy_mode_deployed": mode,

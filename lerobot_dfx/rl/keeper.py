@@ -51,6 +51,16 @@ def candidate_of_row(row: dict, mode: str, metric: str):
     return candidate(row["env_steps"], mode, ev, metric)
 
 
+def deployed_mode_of_row(row: dict, policy_mode: str, eval_modes: list[str], metric: str) -> str:
+    """How a saved policy acts: `policy_mode`, or for 'best' the evaluated mode with the higher figure in `row`
+    (success, or return on tasks scored by return; ties go to the first of eval_modes)."""
+    if policy_mode != "best":
+        return policy_mode
+    key = "return" if metric == "return" else "success_rate"
+    scored = [m for m in eval_modes if f"eval_{m}_{key}" in row] or list(eval_modes)[:1]
+    return max(scored, key=lambda m: (row.get(f"eval_{m}_{key}", 0.0), -scored.index(m)))
+
+
 class BestPolicyKeeper:
     """The best (env steps, mode) of a run's evaluations; `state` round-trips through the run's checkpoints."""
 

@@ -30,7 +30,7 @@ import torch
 from tqdm import tqdm
 
 from lerobot_dfx.rl.buffer import ReplayBuffer
-from lerobot_dfx.rl.keeper import BestPolicyKeeper, candidate, candidate_of_row
+from lerobot_dfx.rl.keeper import BestPolicyKeeper, candidate, candidate_of_row, deployed_mode_of_row
 from lerobot_dfx.rl.metrics import MetricsLog
 from lerobot_dfx.rl.tracking import run_trackers
 from lerobot_dfx.timing import RunTimer, use_timer
@@ -366,10 +366,8 @@ class Trainer:
 
     def policy_config(self, mode: str, which: str, kept, heldout: dict | None = None) -> dict:
         """run_config of a saved policy: how it acts, and which of the run's policies it is with its figures."""
-        from dataclasses import asdict as as_dict
-
         return {**self.run_config, "policy_mode_deployed": mode,
-                "kept_policy": {"which": which, "mode": mode, "selection": as_dict(kept) if kept else None,
+                "kept_policy": {"which": which, "mode": mode, "selection": asdict(kept) if kept else None,
                                 "heldout": heldout}}
 
     @staticmethod
@@ -470,13 +468,7 @@ class Trainer:
     def deployed_mode(self) -> str:
         """How the saved policy acts: cfg.policy_mode, or for 'best' the mode with the higher final evaluation
         (success, or return for tasks scored by return; ties go to the first of eval_modes)."""
-        from lerobot_dfx.envs import get_task
-
-        if self.cfg.policy_mode != "best":
-            return self.cfg.policy_mode
-        key = "return" if get_task(self.cfg.task).metric == "return" else "success_rate"
-        final = self.metrics.rows[-1]
-        return max(self.cfg.eval_modes, key=lambda m: (final[f"eval_{m}_{key}"], -self.cfg.eval_modes.index(m)))
+        return deployed_mode_of_row(self.metrics.rows[-1], self.cfg.policy_mode, self.cfg.eval_modes, self.metric)
 
     def summary(self, final_heldout: dict | None = None, best_heldout: dict | None = None) -> dict:
         """summary.json: the curve's ends (the first eval mode, selection episodes), each kept policy with its own
@@ -502,9 +494,7 @@ class Trainer:
 
 def policy_figures(kept, heldout: dict | None) -> dict:
     """A kept policy's summary entry: its mode and step, its selection figure, and its held-out one."""
-    from dataclasses import asdict as as_dict
-
-    entry = {"mode": kept.mode, "env_steps": kept.env_steps, "selection": as_dict(kept), "heldout": heldout}
+    entry = {"mode": kept.mode, "env_steps": kept.env_steps, "selection": asdict(kept), "heldout": heldout}
     entry["success_rate"] = (heldout or {}).get("success_rate", kept.success_rate)
     entry["figure_from"] = "held-out episodes" if heldout else "selection episodes (biased upwards)"
     return entry
