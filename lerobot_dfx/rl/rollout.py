@@ -5,6 +5,14 @@ are planned in one batched call.
 Evaluation gives each env a fixed quota of episodes decided up front, so short (often successful) episodes do
 not get over-counted by envs that finish early. An env past its quota is stepped with zero actions (a vector env
 steps all its envs) and plans no chunks: the base calls cover the episodes still running only.
+
+The envs decide together (`decide_together`, where the vector env can hold envs): an env whose episode has just
+begun waits, held, for the step at which the other envs' chunks end, and plans with them. Episodes end at different
+steps, so envs left to themselves drift into every phase of the chunk and nearly every env step makes its own
+small base call, which at a few rows costs about what a call for all of them does (the base is latency-bound
+there). Waiting costs an env at most chunk - 1 held steps per episode and changes no episode: a held env is not
+stepped, and its chunk is planned from its own history either way (a deterministic policy gives the same episodes;
+a stochastic one draws its noise in other batches). docs/benchmarks.md has the measured speedup.
 """
 
 from __future__ import annotations
@@ -72,10 +80,20 @@ class EpisodeResult:
     env_fault: bool = False  # the episode was ended by an env fault (envs/faults.py), not by the task
 
 
+def waiting_to_decide(need: list[int], queues: list[list], lengths: np.ndarray, running: np.ndarray) -> list[int]:
+    """The envs of `need` that wait for the others' next decision: all of them when only episodes that have just
+    begun need a chunk while some running env is still mid-chunk, else none (they plan now, with the others)."""
+    due = [i for i in need if lengths[i] > 0]  # a chunk used up mid-episode: the fleet's decision step
+    mid_chunk = any(queues[i] for i in np.flatnonzero(running))
+    return list(need) if need and not due and mid_chunk else []
+
+
 def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_keys: tuple[str, ...],
-                 progress: str | None = None) -> list[EpisodeResult]:
+                 progress: str | None = None, decide_together: bool = True) -> list[EpisodeResult]:
     """num_episodes episodes of the policy on the vector env, each env running a fixed share of them (envs that
-    finish early do not bias the rate). progress: a label for a progress bar of the episodes (None: no bar)."""
+    finish early do not bias the rate). progress: a label for a progress bar of the episodes (None: no bar).
+    decide_together: envs whose episode has just begun wait for the others' decision step (module docstring);
+    ignored where the vector env cannot hold envs."""
     from tqdm import tqdm
 
     bar = tqdm(total=num_episodes, desc=progress, unit="ep", leave=False, disable=progress is None, mininterval=1.0)
@@ -90,15 +108,21 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
     results: list[EpisodeResult] = []
     idle = np.zeros(venv.single_action_space.shape, dtype=np.float32)  # what an env past its quota is stepped with
     can_hold = can_step_some(venv)
+    together = decide_together and can_hold
     while (finished < quota).any():
-        need = [i for i in range(n) if not queues[i] and finished[i] < quota[i]]  # no chunks for envs past quota
+        running = finished < quota
+        need = [i for i in range(n) if not queues[i] and running[i]]  # no chunks for envs past quota
+        waiting = np.zeros(n, dtype=bool)
+        if together:
+            waiting[waiting_to_decide(need, queues, lengths, running)] = True
+            need = [i for i in need if not waiting[i]]
         if need:
             hist = history.get()
             chunks = policy.act({k: v[need] for k, v in hist.items()})
             for j, i in enumerate(need):
                 queues[i] = list(chunks[j])
         actions = np.stack([queues[i].pop(0) if queues[i] else idle for i in range(n)]).astype(np.float32)
-        active = finished < quota
+        active = running & ~waiting
         # Envs past their quota are held, not stepped, where the vector env can hold them (a wrapped one, e.g. the
         # video recorder, steps them with `idle`): their episodes are never counted either way.
         with charge("env"):
@@ -115,7 +139,7 @@ def run_episodes(policy: ChunkPolicy, venv, num_episodes: int, seed: int, obs_ke
                 finished[i] += 1
                 bar.update(1)
             returns[i], lengths[i], queues[i] = 0.0, 0, []
-        history.push(obs, episode_start=ended)
+        history.push(obs, episode_start=ended | waiting)  # a waiting env's history stays its first observation
     bar.close()
     return results
 
