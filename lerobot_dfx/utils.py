@@ -60,3 +60,19 @@ def torch_threads(n: int):
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def machine_record() -> dict:
+    """What a run's float arithmetic depends on: the CPU model, the vector instructions torch's kernels use (e.g.
+    AVX2, AVX512) and the torch version. The same seed repeats a curve bit for bit on one kind of machine; another
+    CPU rounds differently, and chaotic episodes (contacts, success thresholds) then diverge."""
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    return {"cpu": cpu, "cpu_capability": torch.backends.cpu.get_cpu_capability(), "cores": os.cpu_count(),
+            "torch": torch.__version__}

@@ -137,6 +137,14 @@ def test_every_run_says_where_its_time_went(tiny_run):
     assert "## Where the time went" in (tiny_run.dir / "README.md").read_text()
 
 
+def test_the_summary_records_the_machine_whose_arithmetic_made_the_curve(tiny_run):
+    import torch
+
+    machine = json.loads((tiny_run.dir / "summary.json").read_text())["machine"]
+    assert machine["cpu_capability"] == torch.backends.cpu.get_cpu_capability() and machine["torch"] == torch.__version__
+    assert machine["cpu"] and machine["cores"] >= 1
+
+
 def test_checkpoints_follow_lerobots_layout_and_export_rebuilds_the_policy(tiny_run, tmp_path):
     last = tiny_run.dir / "checkpoints" / "last"
     assert last.is_symlink() and (last / "state.json").is_file()

@@ -34,7 +34,7 @@ from lerobot_dfx.rl.keeper import BestPolicyKeeper, candidate, candidate_of_row,
 from lerobot_dfx.rl.metrics import MetricsLog
 from lerobot_dfx.rl.tracking import run_trackers
 from lerobot_dfx.timing import RunTimer, use_timer
-from lerobot_dfx.utils import learner_threads, stream_seed, torch_threads
+from lerobot_dfx.utils import learner_threads, machine_record, stream_seed, torch_threads
 
 BEST_DIR = "best"  # the run's best policy, beside the final one at the run folder's root
 SELECTION_EPISODES_SEED = 10_000  # + seed: the periodic evaluations' episodes, which choose the kept policies
@@ -488,6 +488,7 @@ class Trainer:
                 "algo": cfg.algo, "resumed_from": None if self.resumed is None else self.resumed[0] * self.world,
                 "world_size": self.world, "policy_mode": final_mode, "policies": policies,
                 "pushed_policy": cfg.push_policy if cfg.push_to_hub else None, "time": self.timer.snapshot(wall),
+                "machine": machine_record(),
                 **{f"final_eval_{m}_success_rate": final[f"eval_{m}_success_rate"] for m in cfg.eval_modes},
                 **{f"initial_eval_{m}_success_rate": first[f"eval_{m}_success_rate"] for m in cfg.eval_modes}}
 
