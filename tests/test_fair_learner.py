@@ -126,3 +126,20 @@ def test_streams_are_distinct_and_depend_on_seed_and_name_only():
     seeds = {stream_seed(s, n) for s in range(4) for n in ("distill_pairs", "explorer", "eval_noise")}
     assert len(seeds) == 12 and stream_seed(3, "explorer") == stream_seed(3, "explorer")
     assert all(0 <= s < 2**63 for s in seeds) and np.int64(max(seeds)) > 0
+
+
+def test_the_evaluation_size_does_not_change_what_is_learned(tiny_base_dir, tmp_path):
+    # A cheaper evaluation (fewer episodes per point) changes the curve's resolution, not the run: the evaluation
+    # draws from streams of its own, so the learner's networks come out bit for bit the same.
+    from safetensors.torch import load_file
+
+    from lerobot_dfx.cli import main
+
+    runs = {n: tmp_path / f"eval{n}" for n in (2, 5)}
+    for n, out in runs.items():
+        args = [a for a in tiny_args(tiny_base_dir, out, steps=96) if not a.startswith("--eval_episodes")]
+        assert main([*args, f"--eval_episodes={n}", "--final_eval_episodes=0"]) == 0
+    weights = [load_file(out / "model.safetensors") for out in runs.values()]
+    assert_same_tensors(*weights)
+    rows = [[line for line in (out / "metrics.jsonl").read_text().splitlines()] for out in runs.values()]
+    assert len(rows[0]) == len(rows[1])

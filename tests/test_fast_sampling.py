@@ -148,3 +148,21 @@ def test_the_trace_is_made_after_trace_after_eager_calls():
     for _ in range(3):
         assert torch.equal(unet(x, t), 2 * x) and not unet._traces
     assert torch.equal(unet(x, t), 2 * x) and isinstance(next(iter(unet._traces.values())), torch.jit.ScriptModule)
+
+
+def test_uncounted_calls_neither_count_nor_make_the_trace_but_use_one_made_already():
+    class Double(nn.Module):
+        def forward(self, x, t, global_cond=None):
+            return 2 * x
+
+    unet, x, t = TracedUNet(Double(), trace_after=2), torch.ones(2, 4, 1), torch.tensor([1, 1])
+    with unet.uncounted():
+        for _ in range(5):  # an evaluation: however many calls, the switch does not move
+            assert torch.equal(unet(x, t), 2 * x)
+    assert not unet._traces and not unet._eager_calls and unet.counting
+    for _ in range(3):  # the counted calls alone decide: eager, eager, then the trace
+        unet(x, t)
+    assert unet._eager_calls == {next(iter(unet._traces)): 2}
+    with unet.uncounted():
+        assert torch.equal(unet(x, t), 2 * x)  # the trace made already serves the evaluation too
+    assert unet._eager_calls == {next(iter(unet._traces)): 2}

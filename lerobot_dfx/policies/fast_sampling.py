@@ -13,7 +13,9 @@ arithmetic (scripts/bench_base_kernels.py):
   module calls per denoising step: 2.5 ms instead of 4.0 ms per call at B = 12). Tracing costs ~0.3 s, so it
   happens only once a base has made TRACE_AFTER eager U-Net calls (~60 samples of 4 DDIM steps, where the trace
   has paid for itself): a finetune traces in its first seconds, a short-lived base (a test, a quick eval) never
-  pays for it. It traces with that call's inputs, checks the trace against the eager U-Net on them, and keeps the
+  pays for it. A finetune's evaluations neither count nor make the trace (`TracedUNet.uncounted`): the trace's
+  float rounding differs from the eager U-Net's by ~1e-7, and were the evaluations' calls to move the switch, the
+  evaluation's size would change what the run learns (tests/test_fair_learner.py). It traces with that call's inputs, checks the trace against the eager U-Net on them, and keeps the
   eager U-Net (with a warning) where tracing fails or disagrees. One trace per device and input signature; batch
   sizes vary freely. TorchScript is deprecated in torch 2.11 (its warnings are silenced here): when a torch
   drops it, tracing fails and sampling stays eager, as fast as before. torch.compile is not the replacement on
@@ -33,6 +35,7 @@ arithmetic (scripts/bench_base_kernels.py):
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import logging
@@ -116,6 +119,17 @@ class TracedUNet(nn.Module):
         self.unet, self.trace_after, self.matmul_conv_max_batch = unet, trace_after, matmul_conv_max_batch
         self._traces: dict[tuple, torch.jit.ScriptModule | None] = {}
         self._eager_calls: dict[tuple, int] = {}
+        self.counting = True  # False inside `uncounted`: calls use a trace made already, never count or make one
+
+    @contextlib.contextmanager
+    def uncounted(self):
+        """Calls that must not move the switch to the trace (a finetune's evaluations): they run the trace where one
+        was made, else the eager U-Net, and neither count towards trace_after nor make the trace."""
+        before, self.counting = self.counting, False
+        try:
+            yield
+        finally:
+            self.counting = before
 
     def forward(self, x: Tensor, timestep: Tensor, global_cond: Tensor | None = None) -> Tensor:
         timestep = torch.as_tensor(timestep, device=x.device)
@@ -123,11 +137,12 @@ class TracedUNet(nn.Module):
             timestep = timestep.expand(x.shape[0])
         small = x.device.type == "cpu" and x.shape[0] <= self.matmul_conv_max_batch
         key = (x.device, x.dtype, timestep.dtype, global_cond is None, small)
-        if key not in self._traces and self._eager_calls.get(key, 0) >= self.trace_after:
+        if self.counting and key not in self._traces and self._eager_calls.get(key, 0) >= self.trace_after:
             self._traces[key] = self._trace(x, timestep, global_cond, matmul_convs=small)
         trace = self._traces.get(key)
         if trace is None:
-            self._eager_calls[key] = self._eager_calls.get(key, 0) + 1
+            if self.counting:
+                self._eager_calls[key] = self._eager_calls.get(key, 0) + 1
             return self.unet(x, timestep, global_cond=global_cond)
         return trace(x, timestep) if global_cond is None else trace(x, timestep, global_cond)
 

@@ -14,6 +14,7 @@ chunks are [B, n_action_steps, A] (or [B, M, n_action_steps, A]), in the policy'
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections.abc import Mapping
@@ -176,6 +177,11 @@ class FrozenBase:
             self.config.num_inference_steps = num_inference_steps
         self.observation_keys = [k for k in self.config.input_features]
         self._shapes = self.feature_shapes()  # for the per-call shape checks
+
+    def evaluation_calls(self):
+        """A context for calls whose count must not decide when sampling switches to the traced U-Net (a finetune's
+        evaluations: lerobot_dfx.policies.fast_sampling, TracedUNet.uncounted); a no-op without fast sampling."""
+        return self._unet.uncounted() if self._unet is not None else contextlib.nullcontext()
 
     @staticmethod
     def _ddim_scheduler(config, fast: bool = True):

@@ -69,11 +69,14 @@ def sample_batch(online: ReplayBuffer, offline: ReplayBuffer | None, algo_cfg, g
 
 
 def evaluate_policy(policy, venv, episodes: int, seed: int, progress: str | None = None) -> dict:
-    """Exploration off: the finetuned policy as it would be deployed, on a vector env kept across evaluations."""
+    """Exploration off: the finetuned policy as it would be deployed, on a vector env kept across evaluations. Its
+    base calls do not count towards the switch to the traced U-Net, so the evaluation's size cannot change what the
+    run learns (FrozenBase.evaluation_calls)."""
     from lerobot_dfx.rl.rollout import run_episodes, summarize
 
     obs_keys = tuple(policy.base.observation_keys)
-    return summarize(run_episodes(policy, venv, episodes, seed=seed, obs_keys=obs_keys, progress=progress))
+    with policy.base.evaluation_calls():
+        return summarize(run_episodes(policy, venv, episodes, seed=seed, obs_keys=obs_keys, progress=progress))
 
 
 def load_demo_replay(cfg, base):
