@@ -21,7 +21,7 @@ def write_run(folder, task, label, seed, curve, steps, collect=None, key="eval_s
             enumerate(zip(steps, curve, strict=True))]
     (folder / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     (folder / "run_config.json").write_text(json.dumps({"task": task, "preset": label, "seed": seed, "algo": "dsrl"}))
-    (folder / "sweep_run.json").write_text(json.dumps({"label": label}))
+    (folder / "sweep_run.json").write_text(json.dumps({"task": task, "preset": label, "label": label, "seed": seed}))
     (folder / "summary.json").write_text("{}")
 
 
@@ -131,3 +131,17 @@ def test_a_sweep_seed_by_seed_starts_every_methods_seed_before_the_next_seed():
     assert launch_order(runs, "grid") == runs and len(by_seed) == 60
     with pytest.raises(ConfigError, match="order"):
         SweepConfig(experiment=str(experiment), order="random")
+
+
+def test_a_sweep_run_without_its_run_config_is_found_by_its_sweep_record(tmp_path):
+    # Results committed from a sweep may keep only the metrics, the summary and the sweep's record of the run.
+    from lerobot_dfx.commands.report import find_runs
+
+    write_run(tmp_path / "a" / "s3", "robomimic_lift", "dfexpense_nobcsr", 3, [0.3, 0.9], [0, 5000])
+    (tmp_path / "a" / "s3" / "run_config.json").unlink()
+    write_run(tmp_path / "b" / "s0", "two_route", "vanilla", 0, [0.5, 0.6], [0, 4000])
+    (tmp_path / "b" / "s0" / "sweep_run.json").unlink()  # a plain finetune: its config names the preset
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "metrics.jsonl").write_text("{}\n")  # neither record: not a run
+    runs = {(r.task, r.label, r.seed) for r in find_runs(tmp_path)}
+    assert runs == {("robomimic_lift", "dfexpense_nobcsr", 3), ("two_route", "vanilla", 0)}

@@ -2,7 +2,8 @@
 
     lerobot-dfx report --runs=outputs/sweeps/builtin_main --out=docs/results/builtin_main [--baseline=vanilla]
 
-Finds every finished run folder under --runs (a folder with metrics.jsonl, run_config.json and summary.json;
+Finds every finished run folder under --runs (a folder with metrics.jsonl, summary.json and the sweep's sweep_run.json
+or the run's run_config.json, for its task, seed and label;
 `lerobot-dfx sweep` makes them; unfinished runs are skipped with a warning), groups them by task and method (the
 sweep's label, else the preset) and writes to --out:
 
@@ -90,14 +91,16 @@ def find_runs(root: Path) -> list[RunCurve]:
     runs = []
     for metrics in sorted(root.rglob("metrics.jsonl")):
         folder = metrics.parent
-        if not (folder / "run_config.json").is_file():
+        record = folder / "sweep_run.json"
+        # A run's task, seed and label: the sweep's record of it, else the run's own config.
+        source = record if record.is_file() else folder / "run_config.json"
+        if not source.is_file():
             continue
         if not (folder / "summary.json").is_file():  # still running, or crashed: its curve is not the budget's
             log.warning("skipping %s: no summary.json (unfinished run)", folder)
             continue
-        cfg = json.loads((folder / "run_config.json").read_text())
-        record = folder / "sweep_run.json"
-        label = json.loads(record.read_text())["label"] if record.is_file() else (
+        cfg = json.loads(source.read_text())
+        label = cfg["label"] if source == record else (
             cfg["preset"] if cfg.get("algo", "dsrl") == "dsrl" else f"{cfg['algo']}_{cfg['preset']}")
         rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
         if rows:
@@ -424,7 +427,8 @@ def report(cfg: ReportConfig) -> dict:
     recheck(cfg)  # a config changed after it was made
     runs = find_runs(root)
     if not runs:
-        raise ConfigError(f"no finetune runs under {root} (a run folder holds metrics.jsonl and run_config.json)")
+        raise ConfigError(f"no finetune runs under {root} (a run folder holds metrics.jsonl and run_config.json or a "
+                          "sweep's sweep_run.json)")
     grouped = _group(runs)
     if cfg.copy_runs:
         check_copy_targets(runs, root, out)
