@@ -141,5 +141,5 @@ def test_the_evaluation_size_does_not_change_what_is_learned(tiny_base_dir, tmp_
         assert main([*args, f"--eval_episodes={n}", "--final_eval_episodes=0"]) == 0
     weights = [load_file(out / "model.safetensors") for out in runs.values()]
     assert_same_tensors(*weights)
-    rows = [[line for line in (out / "metrics.jsonl").read_text().splitlines()] for out in runs.values()]
+    rows = [(out / "metrics.jsonl").read_text().splitlines() for out in runs.values()]
     assert len(rows[0]) == len(rows[1])

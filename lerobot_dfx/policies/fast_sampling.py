@@ -17,8 +17,7 @@ arithmetic (scripts/bench_base_kernels.py):
   float rounding differs from the eager U-Net's by ~1e-7, and were the evaluations' calls to move the switch, the
   evaluation's size would change what the run learns (tests/test_fair_learner.py). It traces with that call's
   inputs, checks the trace against the eager U-Net on them, and keeps the eager U-Net (with a warning) where
-  tracing fails or disagrees. One trace per device and input signature; batch
-  sizes vary freely. TorchScript is deprecated in torch 2.11 (its warnings are silenced here): when a torch
+  tracing fails or disagrees. One trace per device and input signature; batch sizes vary freely. TorchScript is deprecated in torch 2.11 (its warnings are silenced here): when a torch
   drops it, tracing fails and sampling stays eager, as fast as before. torch.compile is not the replacement on
   CPU: its inductor kernels made this U-Net slower (74 ms against 42 ms eager at B = 128, one thread), and its
   compile time (~35 s) would dominate a short run.
