@@ -56,7 +56,7 @@ def _field_error(err: Exception):
     return err
 
 
-def _parse(config_class, argv: list[str], prog: str):
+def parse_config(config_class, argv: list[str], prog: str):
     """draccus.parse with its decoding errors as one-line ConfigErrors naming the argument (or the config file and
     its field) and what it expects."""
     import yaml
@@ -216,7 +216,7 @@ def _parses_as_yaml(value: str) -> bool:
 def _demos(argv):
     from lerobot_dfx.commands.demos import DemosConfig, record_demos
 
-    cfg = _parse(DemosConfig, argv, "lerobot-dfx demos")
+    cfg = parse_config(DemosConfig, argv, "lerobot-dfx demos")
     summary = record_demos(cfg)
     print(json.dumps(summary, indent=2))
 
@@ -224,7 +224,7 @@ def _demos(argv):
 def _import_robomimic(argv):
     from lerobot_dfx.commands.import_robomimic import RobomimicImportConfig, import_robomimic
 
-    cfg = _parse(RobomimicImportConfig, argv, "lerobot-dfx import-robomimic")
+    cfg = parse_config(RobomimicImportConfig, argv, "lerobot-dfx import-robomimic")
     summary = import_robomimic(cfg)
     print(json.dumps(summary, indent=2))
 
@@ -232,7 +232,7 @@ def _import_robomimic(argv):
 def _pretrain(argv):
     from lerobot_dfx.commands.pretrain import PretrainConfig, pretrain
 
-    cfg = _parse(PretrainConfig, argv, "lerobot-dfx pretrain")
+    cfg = parse_config(PretrainConfig, argv, "lerobot-dfx pretrain")
     summary = pretrain(cfg)
     last = summary["loss_history"][-1]
     print(f"saved {summary['output_dir']} ({summary['parameters']} parameters, final loss {last['loss']:.4f}, "
@@ -242,7 +242,7 @@ def _pretrain(argv):
 def _eval(argv):
     from lerobot_dfx.commands.evaluate import EvalConfig, evaluate, format_report
 
-    cfg = _parse(EvalConfig, argv, "lerobot-dfx eval")
+    cfg = parse_config(EvalConfig, argv, "lerobot-dfx eval")
     report = evaluate(cfg)
     print(format_report(report))
     if cfg.output:
@@ -252,7 +252,7 @@ def _eval(argv):
 def _finetune(argv):
     from lerobot_dfx.commands.finetune import FinetuneConfig, finetune
 
-    cfg = _parse(FinetuneConfig, argv, "lerobot-dfx finetune")
+    cfg = parse_config(FinetuneConfig, argv, "lerobot-dfx finetune")
     summary = finetune(cfg)
     if summary.get("rank", 0):  # a distributed fleet's other shards: rank 0 reports the run
         print(f"shard {summary['rank']} done at {summary['env_steps']} fleet env steps")
@@ -266,7 +266,7 @@ def _finetune(argv):
 def _push(argv):
     from lerobot_dfx.hub.push import PushConfig, files_to_upload, push
 
-    cfg = _parse(PushConfig, argv, "lerobot-dfx push")
+    cfg = parse_config(PushConfig, argv, "lerobot-dfx push")
     url = push(cfg)
     print(f"pushed {len(files_to_upload(cfg.folder))} files of {cfg.folder} to {url}")
 
@@ -274,7 +274,7 @@ def _push(argv):
 def _export(argv):
     from lerobot_dfx.commands.export import ExportConfig, export
 
-    cfg = _parse(ExportConfig, argv, "lerobot-dfx export")
+    cfg = parse_config(ExportConfig, argv, "lerobot-dfx export")
     summary = export(cfg)
     print(f"exported the policy at {summary['env_steps']} env steps ({summary['policy_mode']} mode) to "
           f"{summary['output_dir']}")
@@ -283,7 +283,7 @@ def _export(argv):
 def _sweep(argv):
     from lerobot_dfx.commands.sweep import SweepConfig, sweep
 
-    cfg = _parse(SweepConfig, argv, "lerobot-dfx sweep")
+    cfg = parse_config(SweepConfig, argv, "lerobot-dfx sweep")
     summary = sweep(cfg)
     print(json.dumps(summary, indent=2))
     if summary["failed"]:
@@ -294,7 +294,7 @@ def _sweep(argv):
 def _report(argv):
     from lerobot_dfx.commands.report import ReportConfig, report
 
-    cfg = _parse(ReportConfig, argv, "lerobot-dfx report")
+    cfg = parse_config(ReportConfig, argv, "lerobot-dfx report")
     summary = report(cfg)
     print(summary["markdown"])
     print(f"report of {summary['runs']} runs written to {summary['out']}")
@@ -303,7 +303,7 @@ def _report(argv):
 def _claims(argv):
     from lerobot_dfx.commands.claims import ClaimsConfig, claims
 
-    cfg = _parse(ClaimsConfig, argv, "lerobot-dfx claims")
+    cfg = parse_config(ClaimsConfig, argv, "lerobot-dfx claims")
     summary = claims(cfg)
     print(summary["summary"])
     print(f"{len(summary['rows'])} claim rows written to {summary['out']} and {summary['summary_out']}")

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from lerobot_dfx.cli import COMMANDS, _parse, main
+from lerobot_dfx.cli import COMMANDS, main, parse_config
 from lerobot_dfx.errors import ConfigError
 from lerobot_dfx.validation import in_range, positive
 
@@ -90,19 +90,19 @@ class _Outer:
 
 def test_help_strings_with_percent_signs_do_not_break_argparse(capsys):
     with pytest.raises(SystemExit) as exit_:
-        _parse(_Outer, ["--help"], "test")
+        parse_config(_Outer, ["--help"], "test")
     assert exit_.value.code == 0
     assert "10% of the time, %(prog)s and %o stay literal" in " ".join(capsys.readouterr().out.split())
 
 
 def test_field_errors_name_the_full_field_path_the_value_and_what_is_allowed():
     with pytest.raises(ConfigError, match=r"^--agent\.lr=0\.0: must be a finite number > 0$"):
-        _parse(_Outer, ["--agent.lr=0"], "test")
+        parse_config(_Outer, ["--agent.lr=0"], "test")
     with pytest.raises(ConfigError, match=r"^--agent\.lr=nan: must be a finite number > 0$"):
-        _parse(_Outer, ["--agent.lr=nan"], "test")
+        parse_config(_Outer, ["--agent.lr=nan"], "test")
     with pytest.raises(ConfigError, match=r"^--keep=1\.5: must be a number in \[0, 1\]$"):
-        _parse(_Outer, ["--keep=1.5"], "test")
-    assert _parse(_Outer, ["--agent.lr=0.01"], "test").agent.lr == 0.01
+        parse_config(_Outer, ["--keep=1.5"], "test")
+    assert parse_config(_Outer, ["--agent.lr=0.01"], "test").agent.lr == 0.01
 
 
 def test_bad_arguments_get_clear_errors(tmp_path, capsys):

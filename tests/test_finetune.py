@@ -132,13 +132,13 @@ def test_every_preset_runs(preset, tiny_base_dir, tmp_path):
 def test_presets_resolve_as_documented():
     assert FinetuneConfig(preset="dfexpense").exploration.__dict__ == dict(
         m=3, p=1, alpha=0.5, value="min", normalization="fleet", selection="argmax", temperature=1.0, interest="ensemble")
-    from lerobot_dfx.cli import _parse
+    from lerobot_dfx.cli import parse_config
 
     cfg = FinetuneConfig(preset="maxq")
     assert cfg.exploration.alpha == 0.0 and cfg.exploration.p == 0 and cfg.method == "maxq"
-    cfg = _parse(FinetuneConfig, ["--exploration.type=maxq", "--exploration.p=1"], "test")
+    cfg = parse_config(FinetuneConfig, ["--exploration.type=maxq", "--exploration.p=1"], "test")
     assert cfg.exploration.p == 1 and cfg.exploration.alpha == 0.0  # explicit fields override the type's defaults
-    assert _parse(FinetuneConfig, ["--preset=maxq"], "test").exploration == cfg.exploration.__class__()
+    assert parse_config(FinetuneConfig, ["--preset=maxq"], "test").exploration == cfg.exploration.__class__()
 
 
 def test_bad_finetune_arguments(tiny_base_dir, tmp_path, capsys):

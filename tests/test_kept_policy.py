@@ -200,13 +200,13 @@ def test_nothing_local_in_what_a_push_uploads(tiny_run, tiny_base_dir, tmp_path,
 
 def test_the_shared_config_reproduces_the_run_from_its_folder(tiny_run):
     """train_config.json parses back into the run's config, with the bundled base and nothing local."""
-    from lerobot_dfx.cli import _parse
+    from lerobot_dfx.cli import parse_config
     from lerobot_dfx.commands.finetune import FinetuneConfig
 
     folder = tiny_run.dir / "best"
     shared = json.loads((folder / "train_config.json").read_text())
     assert shared["base"]["path"] == "base" and shared["output_dir"] == "" and shared["wandb"]["run_id"] is None
-    cfg = _parse(FinetuneConfig, [f"--config_path={folder / 'train_config.json'}"], "lerobot-dfx finetune")
+    cfg = parse_config(FinetuneConfig, [f"--config_path={folder / 'train_config.json'}"], "lerobot-dfx finetune")
     given = json.loads((tiny_run.dir / "run_config.json").read_text())["finetune_config"]
     same = {k for k in given if k not in ("base", "output_dir", "rerun")}
     assert {k: json.loads(json.dumps(cfg.as_dict()[k])) for k in same} == {k: given[k] for k in same}

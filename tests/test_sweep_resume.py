@@ -7,7 +7,7 @@ import json
 import yaml
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.commands.sweep import expand, launch_args, load_experiment, status
+from lerobot_dfx.commands.sweep import expand, launch_args, load_experiment, resolved_config, status
 
 
 def experiment(tmp_path, base_dir, steps: int) -> list:
@@ -43,5 +43,5 @@ def test_an_unfinished_run_with_a_checkpoint_resumes(tiny_base_dir, tmp_path):
 def test_a_finished_run_is_not_resumed(tiny_base_dir, tmp_path):
     (run,) = experiment(tmp_path, tiny_base_dir, steps=16)
     assert main(run.args) == 0
-    (run.folder / "sweep_run.json").write_text(json.dumps(run.record()))
+    (run.folder / "sweep_run.json").write_text(json.dumps(run.record(resolved_config(run.args))))
     assert status(run) == "finished" and launch_args(run) == run.args

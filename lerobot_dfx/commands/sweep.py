@@ -18,10 +18,13 @@ An experiment file (see configs/experiments/):
 
 Fields are `lerobot-dfx finetune` fields, nested (`algorithm: {hidden: 64}`) or dotted (`algorithm.hidden: 64`). A run is
 one `python -m lerobot_dfx finetune ...` process (one torch thread) logging to <output_dir>/logs/. A run is
-finished when its folder holds summary.json and sweep_run.json with the same arguments: finished runs are
-skipped, so an interrupted sweep continues where it stopped; an unfinished run that left a checkpoint continues from
-it (`finetune --resume=true`) instead of starting over. A finished run whose arguments changed in the YAML is
-an error (its results are not overwritten) unless --rerun_changed=true.
+finished when its folder holds summary.json and sweep_run.json with the same config: sweep_run.json keeps the
+finetune config the run's arguments resolved to when it started (its --config_path file read then), and a run is
+the same when its arguments resolve to that config now. So pinning a value the run already had (`eval_episodes:
+100` in the experiment) keeps it finished, and an edit to the config file it points at that changes what it runs
+makes it changed. Finished runs are skipped, so an interrupted sweep continues where it stopped; an unfinished run
+that left a checkpoint continues from it (`finetune --resume=true`) instead of starting over. A finished run whose
+config changed is an error (its results are not overwritten) unless --rerun_changed=true.
 """
 
 from __future__ import annotations
@@ -90,9 +93,44 @@ class Run:
     def name(self) -> str:
         return f"{self.task}/{self.label}/s{self.seed}"
 
-    def record(self) -> dict:
+    def record(self, config: dict) -> dict:
+        """sweep_run.json: the run's place in the grid, its arguments and the config they resolved to at its start."""
         return {"task": self.task, "preset": self.preset, "variant": self.variant, "label": self.label,
-                "seed": self.seed, "args": self.args}
+                "seed": self.seed, "args": self.args, "config": config}
+
+
+# Finetune fields that say where a run writes and how it starts, not what it runs.
+PLACEMENT_FIELDS = ("output_dir", "overwrite", "resume")
+
+
+def resolved_config(args: list[str]) -> dict:
+    """The finetune config a run's arguments resolve to (its --config_path file read now), as JSON data, without
+    the fields that only place it."""
+    from lerobot_dfx.cli import parse_config
+    from lerobot_dfx.commands.finetune import FinetuneConfig
+
+    data = json.loads(json.dumps(parse_config(FinetuneConfig, args[1:], "lerobot-dfx finetune").as_dict()))
+    return {k: v for k, v in data.items() if k not in PLACEMENT_FIELDS}
+
+
+def same_config(recorded, now) -> bool:
+    """The recorded config holds now: every recorded field has the same value. Fields the code gained after the
+    run was recorded are left out (their defaults keep what came before); a field the code lost is a change."""
+    if isinstance(recorded, dict) and isinstance(now, dict):
+        return all(k in now and same_config(v, now[k]) for k, v in recorded.items())
+    return recorded == now
+
+
+def record_config(run: Run) -> bool:
+    """Adds the resolved config to a finished run's sweep_run.json made before sweeps kept it (its arguments are
+    the same as now, and are resolved against today's config files: run this before editing them). True when
+    written."""
+    path = run.folder / "sweep_run.json"
+    record = json.loads(path.read_text())
+    if "config" in record or record.get("args") != run.args:
+        return False
+    path.write_text(json.dumps({**record, "config": resolved_config(run.args)}, indent=2))
+    return True
 
 
 def flatten(fields: dict, prefix: str = "") -> dict[str, object]:
@@ -206,7 +244,10 @@ def status(run: Run) -> str:
     record, summary = run.folder / "sweep_run.json", run.folder / "summary.json"
     if not (record.is_file() and summary.is_file()):
         return "resume" if not summary.is_file() and has_checkpoint(run.folder) else "todo"
-    return "finished" if json.loads(record.read_text()).get("args") == run.args else "changed"
+    recorded = json.loads(record.read_text())
+    if "config" not in recorded:  # recorded before sweeps kept the config: the arguments must be the same
+        return "finished" if recorded.get("args") == run.args else "changed"
+    return "finished" if same_config(recorded["config"], resolved_config(run.args)) else "changed"
 
 
 def launch_args(run: Run) -> list[str]:
@@ -216,14 +257,16 @@ def launch_args(run: Run) -> list[str]:
     return [("--resume=true" if a == "--overwrite=true" else a) for a in run.args]
 
 
-def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object]:
+def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object, dict]:
+    """The run's process, its log file and the config its arguments resolve to as it starts."""
+    config = resolved_config(run.args)
     log_dir.mkdir(parents=True, exist_ok=True)
     args = launch_args(run)
     log_file = (log_dir / f"{run.task}_{run.label}_s{run.seed}.log").open("a" if args != run.args else "w")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "lerobot_dfx", *args], stdout=log_file,
                             stderr=subprocess.STDOUT, env=env)
-    return proc, log_file
+    return proc, log_file, config
 
 
 def sweep(cfg: SweepConfig) -> dict:
@@ -240,6 +283,9 @@ def sweep(cfg: SweepConfig) -> dict:
         raise ConfigError(f"{len(changed)} finished runs were made with other arguments than the experiment now "
                           f"gives ({', '.join(changed[:3])}{', ...' if len(changed) > 3 else ''}); their results are "
                           "kept: pass --rerun_changed=true to replace them, or point --output_dir elsewhere")
+    if not cfg.dry_run and (kept := sum(record_config(r) for r in runs if states[r.name] == "finished")):
+        log.info("recorded the config of %d finished runs made before sweeps kept it (resolved now: their config "
+                 "files are taken to be unchanged since)", kept)
     todo = launch_order([r for r in runs if states[r.name] != "finished"], cfg.order)
     jobs = cfg.jobs or os.cpu_count() or 1
     log.info("sweep %s: %d runs, %d finished, %d to run, %d at a time", spec["name"], len(runs),
@@ -259,13 +305,13 @@ def sweep(cfg: SweepConfig) -> dict:
             log.info("started %s", run.name)
         time.sleep(0.5)
         for item in list(running):
-            run, proc, log_file = item
+            run, proc, log_file, config = item
             if proc.poll() is None:
                 continue
             running.remove(item)
             log_file.close()
             if proc.returncode == 0 and (run.folder / "summary.json").is_file():
-                (run.folder / "sweep_run.json").write_text(json.dumps(run.record(), indent=2))
+                (run.folder / "sweep_run.json").write_text(json.dumps(run.record(config), indent=2))
                 done += 1
                 log.info("finished %s (%d/%d, %.0f s)", run.name, done, len(todo), time.time() - t0)
             else:
