@@ -14,7 +14,8 @@ num_inference_steps: 8  # the base's own DDIM steps: step 0 acts like the base
 total_env_steps: 30000
 learning_starts: 1000
 eval_every: 5000
-eval_episodes: 100
+eval_episodes: 50  # +-0.09-0.13 per point (95%); the kept policies get 100 held-out episodes each
+final_eval_episodes: 100
 eval_n_envs: 10
 eval_modes: [stochastic]  # the reference's metric; the deterministic mode doubles the evaluation time
 checkpoint_every: 10000

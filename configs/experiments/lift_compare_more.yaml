@@ -8,6 +8,7 @@ tasks:
   robomimic_lift:
     config_path: configs/dsrl/lift_cpu.yaml
     final_eval_episodes: 0  # the curves are compared, not the kept policies: no held-out evaluations (~5-10 min a run)
+    eval_episodes: 100  # every curve point on 100 episodes, compared point by point (the config file sets 50)
     base.path: docs/results/lift_compare/base
 presets: [maxq_bcsr, e3b_state, plan2explore, dfexpense_nobcsr, dfexpense_isolated]
 seeds: [0, 1, 2]

@@ -7,5 +7,6 @@ tasks:
   robomimic_lift:
     config_path: configs/resfit/lift_cpu.yaml
     final_eval_episodes: 0  # the curves are compared, not the kept policies: no held-out evaluations (~5-10 min a run)
+    eval_episodes: 100  # every curve point on 100 episodes, compared point by point (the config file sets 50)
 presets: [vanilla, dfexpense]
 seeds: [0, 1, 2]

@@ -19,7 +19,8 @@ total_env_steps: 30000
 learning_starts: 2500  # rows: the reference's 10k warm-up env steps / c
 buffer_capacity: 50000  # rows: the reference's 200k transitions / c
 eval_every: 5000
-eval_episodes: 100
+eval_episodes: 50  # +-0.09-0.13 per point (95%); the kept policies get 100 held-out episodes each
+final_eval_episodes: 100
 eval_n_envs: 10
 eval_modes: [stochastic]
 checkpoint_every: 10000
