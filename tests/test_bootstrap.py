@@ -10,7 +10,7 @@ from test_dsrl import CountingBase, NoBase, synthetic_batch, tiny_agent
 
 from lerobot_dfx.agents.bootstrap import NextChunkRefresher
 from lerobot_dfx.policies.finetuned import agent_dims
-from lerobot_dfx.rl.buffer import MISSING, NOT_NEEDED, ReplayBuffer
+from lerobot_dfx.rl.buffer import MISSING, NOT_NEEDED, UPDATES_FIELD, ReplayBuffer
 from lerobot_dfx.rl.checkpoint import load_buffer_state
 
 
@@ -153,3 +153,92 @@ def test_the_default_learner_calls_no_base_in_a_round(tiny_base):
     agent.train_round(lambda: batch, NoBase(tiny_base), torch.Generator().manual_seed(2))
     for net, old in zip(nets, before, strict=True):
         assert any(not torch.equal(p, q) for p, q in zip(net.parameters(), old, strict=True))
+
+
+def capped_batch(base, agent, made_at: list[int]) -> dict:
+    """A refreshed batch whose rows' a' were made after the given learner update counts."""
+    n = len(made_at)
+    batch = synthetic_batch(base, n=n, pairs_from=agent)
+    batch["next_chunk"] = torch.rand(n, agent_dims(base)["chunk_dim"], generator=torch.Generator().manual_seed(3)) * 2 - 1
+    batch[UPDATES_FIELD] = torch.tensor(made_at)
+    return batch
+
+
+def test_refresh_max_age_draws_only_the_stale_rows_a_prime_through_the_base(tiny_base):
+    """Rows whose a' is older than the cap (in updates) bootstrap from pi_dp(s', w') with w' ~ pi_theta(s') of now;
+    the others keep theirs; terminal rows never count as stale."""
+    agent = tiny_agent(tiny_base, td_bootstrap="refreshed", refresh_max_age=5, gamma=0.9, target_heads=0)
+    made_at = [0, 4, 5, 6, 9, 10, 2, 8]
+    batch = capped_batch(tiny_base, agent, made_at)
+    marked = agent.mark_stale(batch, updates_done=10)
+    stale = [10 - m > 5 and not t for m, t in zip(made_at, batch["terminal"].tolist(), strict=True)]
+    assert marked["next_chunk_stale"].tolist() == stale and any(stale) and not all(stale)
+    counting = CountingBase(tiny_base)
+    y = agent.batch_td_target(marked, counting, torch.Generator().manual_seed(7))
+    assert counting.calls == 1 and counting.rows == [sum(stale)]
+    rows = torch.tensor(stale).nonzero().squeeze(-1)
+    with torch.no_grad():
+        w_next, _ = agent.actor(batch["next_obs"][rows], generator=torch.Generator().manual_seed(7))
+        a_next = batch["next_chunk"].clone()
+        a_next[rows] = tiny_base.sample_conditioned(batch["next_obs"][rows],
+                                                    w_next.reshape(-1, *tiny_base.noise_shape)).flatten(1)
+        q_next = agent.q_action_target(torch.cat([batch["next_obs"], a_next], -1)).amin(-1)
+        expected = batch["reward"] + 0.9 * (1 - batch["terminal"].float()) * q_next
+    torch.testing.assert_close(y, expected)
+
+
+def test_without_a_cap_no_row_is_stale_and_no_base_is_called(tiny_base):
+    agent = tiny_agent(tiny_base, td_bootstrap="refreshed")
+    batch = capped_batch(tiny_base, agent, [0] * 16)
+    assert agent.mark_stale(batch, updates_done=10**6) is batch
+    stats = agent.train_round(lambda: batch, NoBase(tiny_base), torch.Generator().manual_seed(2), updates_done=10**6)
+    assert "td_exact_frac" not in stats
+    capped = tiny_agent(tiny_base, td_bootstrap="refreshed", refresh_max_age=3)
+    fresh = capped_batch(tiny_base, capped, [9] * 16)  # all within the cap: still no base call
+    stats = capped.train_round(lambda: fresh, NoBase(tiny_base), torch.Generator().manual_seed(2), updates_done=10)
+    assert stats["td_exact_frac"] == 0.0
+
+
+def test_the_refresher_stamps_the_learners_update_count_and_a_checkpoint_keeps_it(tiny_base):
+    rows, dims, noise_dim = rows_of(tiny_base, 6, terminal=False)
+    buffer = ReplayBuffer(16, dims["obs_dim"], noise_dim, dims["chunk_dim"], next_chunks=True, next_chunk_updates=True)
+    buffer.add(**rows)
+    updates = [0]
+    refresher = NextChunkRefresher(tiny_agent(tiny_base), buffer, 4, clock=lambda: updates[0])
+    refresher.store(tiny_base.sample_conditioned(*refresher.requests()))  # 4 rows after 0 updates
+    updates[0] = 7
+    refresher.store(tiny_base.sample_conditioned(*refresher.requests()))  # the other 2, then the 2 oldest
+    assert sorted(buffer.data[UPDATES_FIELD][:6].tolist()) == [0, 0, 7, 7, 7, 7]
+    updates[0] = 10
+    assert refresher.mean_age_updates() == pytest.approx(10 - 28 / 6)
+    restored = ReplayBuffer(16, dims["obs_dim"], noise_dim, dims["chunk_dim"], next_chunks=True, next_chunk_updates=True)
+    load_buffer_state(restored, buffer.state_dict())
+    assert torch.equal(restored.data[UPDATES_FIELD], buffer.data[UPDATES_FIELD])
+    assert np.isnan(NextChunkRefresher(tiny_agent(tiny_base), refreshed_buffer(tiny_base), 2).mean_age_updates())
+
+
+def test_refresh_max_age_is_validated_where_it_is_defined():
+    from lerobot_dfx.agents.dsrl import DSRLConfig
+    from lerobot_dfx.validation import FieldError
+
+    with pytest.raises(FieldError, match="refresh_max_age"):
+        DSRLConfig(refresh_max_age=-1)
+    with pytest.raises(FieldError, match="td_bootstrap='refreshed'"):
+        DSRLConfig(refresh_max_age=50, td_bootstrap="action_critic")
+    assert DSRLConfig(refresh_max_age=50).refresh_max_age == 50
+
+
+def test_a_capped_finetune_logs_the_age_in_updates_and_the_exact_share(tmp_path, tiny_base_dir):
+    import json
+
+    from lerobot_dfx.cli import main
+
+    out = tmp_path / "run"
+    assert main(["finetune", f"--base.path={tiny_base_dir}", "--total_env_steps=80", "--eval_every=40",
+                 "--eval_episodes=2", "--eval_n_envs=2", "--n_envs=2", "--learning_starts=8", SHORT_EPISODES,
+                 f"--output_dir={out}", "--algorithm.td_bootstrap=refreshed", "--algorithm.refresh_max_age=1",
+                 "--algorithm.refresh_rows=1", "--algorithm.hidden=16", "--algorithm.layers=2",
+                 "--algorithm.ensemble_size=2", "--algorithm.batch_size=8"]) == 0
+    row = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    assert row["updates"] > 0 and row["next_chunk_age_updates"] > 1  # one row a call falls behind the cap of 1
+    assert 0 < row["td_exact_frac"] <= 1

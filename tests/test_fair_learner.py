@@ -17,7 +17,7 @@ from conftest import tiny_args
 from test_collector import AGENTS, fleet
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
-from lerobot_dfx.cli import _parse
+from lerobot_dfx.cli import parse_config
 from lerobot_dfx.commands.finetune import FinetuneConfig
 from lerobot_dfx.exploration.config import make_exploration
 from lerobot_dfx.policies.finetuned import agent_dims
@@ -31,7 +31,7 @@ def make_trainer(base_dir, out, preset: str, extra=()):
     from lerobot_dfx.rl.distributed import DistributedContext
     from lerobot_dfx.rl.trainer import Trainer
 
-    cfg = _parse(FinetuneConfig, tiny_args(base_dir, out, preset=preset)[1:] + list(extra), "test")
+    cfg = parse_config(FinetuneConfig, tiny_args(base_dir, out, preset=preset)[1:] + list(extra), "test")
     seed_everything(cfg.seed)
     return Trainer(cfg, DistributedContext.from_env(device=cfg.device), out, out / "checkpoints", progress=False)
 

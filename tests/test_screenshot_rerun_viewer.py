@@ -87,8 +87,8 @@ def test_the_builtin_run(shot, tmp_path):
     assert cmd[1:4] == ["-m", "lerobot_dfx.cli", "finetune"] and "--rerun.mode=save" in cmd
     assert not any(a.startswith("--base.path=") for a in cmd)
     assert shot.finetune_command(tmp_path, tmp_path / "run")[-1] == f"--base.path={tmp_path.resolve()}"
-    from lerobot_dfx.cli import _parse
+    from lerobot_dfx.cli import parse_config
     from lerobot_dfx.commands.finetune import FinetuneConfig
 
-    cfg = _parse(FinetuneConfig, cmd[4:], "lerobot-dfx finetune")  # every option it passes exists and is valid
+    cfg = parse_config(FinetuneConfig, cmd[4:], "lerobot-dfx finetune")  # every option it passes exists and is valid
     assert cfg.rerun.mode == "save" and cfg.total_env_steps == 800 and cfg.base.path == "outputs/bases/two_route"

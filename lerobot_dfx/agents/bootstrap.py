@@ -9,21 +9,32 @@ without an a' go first (a new row gets its a' at the next decision of the fleet 
 the oldest. With the actor's current w' drawn at every refresh, a row's a' is a sample of the paper's target
 policy as it was up to (rows in the buffer / refresh_rows) decisions ago: an approximation of the exact target
 (the actor of now) that trades staleness for the base call. Terminal rows never bootstrap and are never refreshed.
+
+That lag grows with the buffer, not with the learning: with 1M rows a row's a' can be thousands of updates old.
+`refresh_max_age` caps it in updates, whatever the buffer holds: each row also keeps the learner's update count
+when its a' was made (the refresher's `clock`), and in a gradient step the rows whose a' is older than the cap draw
+a' through the base with the actor of now (`DSRLAgent.batch_td_target`), the paper's exact target for them. The
+rows refreshed here stay the oldest first, so the cap costs base calls only where refreshing falls behind.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor
 
-from lerobot_dfx.rl.buffer import NOT_NEEDED, ReplayBuffer
+from lerobot_dfx.rl.buffer import NOT_NEEDED, UPDATES_FIELD, ReplayBuffer
 
 
 class NextChunkRefresher:
     """Hands the collector the rows to refresh (`requests`) and writes their a' back (`store`)."""
 
-    def __init__(self, agent, buffer: ReplayBuffer, rows: int, generator: torch.Generator | None = None):
+    def __init__(self, agent, buffer: ReplayBuffer, rows: int, generator: torch.Generator | None = None,
+                 clock: Callable[[], int] | None = None):
+        """`clock`: the learner's update count now (stamped on the rows under next_chunk_updates)."""
         self.agent, self.buffer, self.rows, self.generator = agent, buffer, rows, generator
+        self.clock = clock or (lambda: 0)
         self.count: int | None = None  # refreshes so far, read from the buffer at the first (a resumed run continues)
         self._pending: Tensor | None = None
 
@@ -46,7 +57,7 @@ class NextChunkRefresher:
 
     def store(self, chunks: Tensor) -> None:
         """The base's chunks [R, n_act, A] of the last requests, as those rows' a'."""
-        self.buffer.set_next_chunks(self._pending, chunks, self.count)
+        self.buffer.set_next_chunks(self._pending, chunks, self.count, updates=self.clock())
         self.count += 1
         self._pending = None
 
@@ -55,3 +66,13 @@ class NextChunkRefresher:
         made = self.buffer.data["next_chunk_made"][: self.buffer.size]
         made = made[(made != NOT_NEEDED) & (made >= 0)]
         return float((self.count or 0) - made.float().mean() - 1) if len(made) else float("nan")
+
+    def mean_age_updates(self) -> float:
+        """Learner updates since the rows' a' were made, averaged over the rows that bootstrap and have one (a metric
+        of buffers that keep the update count; nan otherwise)."""
+        data, size = self.buffer.data, self.buffer.size
+        if UPDATES_FIELD not in data:
+            return float("nan")
+        made = data["next_chunk_made"][:size]
+        ready = (made != NOT_NEEDED) & (made >= 0)
+        return float(self.clock() - data[UPDATES_FIELD][:size][ready].float().mean()) if ready.any() else float("nan")

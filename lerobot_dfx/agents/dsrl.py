@@ -59,7 +59,8 @@ from lerobot_dfx.agents.distillation import distillation_pairs, has_pairs, pick_
 from lerobot_dfx.agents.networks import ACTIVATIONS, EnsembleMLP, mlp
 from lerobot_dfx.devices import module_device, randn, randperm
 from lerobot_dfx.exploration.scoring import CandidateSpec, propose_noises
-from lerobot_dfx.validation import at_least, finite, in_range, one_of, positive
+from lerobot_dfx.rl.buffer import UPDATES_FIELD
+from lerobot_dfx.validation import FieldError, at_least, finite, in_range, one_of, positive
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 UPDATE_PATHS = ("round", "per_step")
@@ -142,6 +143,10 @@ class DSRLConfig(AlgorithmConfig):
     # as many a' per row as 8 did out of step (1.45 rows per call): the main job's final IQM 0.98 against 0.92 with
     # 8, docs/results/builtin_in_step/.
     refresh_rows: int = 22
+    # The most learner updates a kept a' may lag the actor under td_bootstrap='refreshed' (0: no cap). A batch's rows
+    # whose a' is older draw it through the base with the actor of now in their gradient step (exact for them), so
+    # the lag is bounded whatever the buffer holds; `td_exact_frac` logs the share of rows that did.
+    refresh_max_age: int = 0
     # The entropy bonus in the TD target (SAC's soft value, the paper's): y = r + gamma [min Q - alpha_ent log pi].
     # False (the default): y = r + gamma min Q, the entropy stays in the actor's loss only (jaxrl's
     # `backup_entropy`). With a positive entropy every non-terminal decision earns alpha_ent H, so where success
@@ -156,7 +161,7 @@ class DSRLConfig(AlgorithmConfig):
         positive(self, "lr", "action_magnitude", "init_temperature")
         for name in ("hidden", "layers", "ensemble_size", "batch_size", "refresh_rows"):
             at_least(self, name, 1)
-        for name in ("gradient_steps", "noise_critic_steps", "target_heads"):
+        for name in ("gradient_steps", "noise_critic_steps", "target_heads", "refresh_max_age"):
             at_least(self, name, 0)
         in_range(self, "gamma", 0, 1, low_open=True)
         in_range(self, "tau", 0, 1, low_open=True)
@@ -165,6 +170,9 @@ class DSRLConfig(AlgorithmConfig):
         one_of(self, "update_path", UPDATE_PATHS)
         one_of(self, "distill_source", DISTILL_SOURCES)
         one_of(self, "td_bootstrap", TD_BOOTSTRAPS)
+        if self.refresh_max_age and self.td_bootstrap != "refreshed":
+            raise FieldError("refresh_max_age", self.refresh_max_age, "0 unless td_bootstrap='refreshed' (it caps the "
+                             f"age of the kept a'; td_bootstrap is {self.td_bootstrap!r})")
         at_least(self, "pairs_per_row", 1 if self.distill_source == "stored" else 0)  # stored: the only pairs
         one_of(self, "actor_init", ("prior", "default"))
         one_of(self, "backup_entropy", (True, False))
@@ -385,6 +393,8 @@ class DSRLNAAgent(nn.Module):
         if "a_next" in batch:  # drawn by train_round's prefetch (the actor's w' of now, through the base)
             return self.td_target(r, s_next, batch["a_next"], batch["logp_next"], not_terminal, generator, nsteps)
         a_next = self._kept_chunk(batch)
+        if a_next is not None and "next_chunk_stale" in batch:
+            a_next = self._renew_stale(batch, a_next, base, generator)
         if a_next is not None and not self.cfg.backup_entropy:
             return self.td_target(r, s_next, a_next, torch.zeros_like(r), not_terminal, generator, nsteps)
         w_next, logp_next = self.actor(s_next, generator=generator)
@@ -393,6 +403,27 @@ class DSRLNAAgent(nn.Module):
         if a_next is None:
             a_next = self.bootstrap_chunks(s_next, w_next, not_terminal, base)
         return self.td_target(r, s_next, a_next, logp_next, not_terminal, generator, nsteps)
+
+    @torch.no_grad()
+    def _renew_stale(self, batch: dict[str, Tensor], a_next: Tensor, base, generator: torch.Generator | None) -> Tensor:
+        """The kept a' [B, n_act*A] with the stale rows' (refresh_max_age) drawn now: w' ~ pi_theta(s'), through the
+        base."""
+        stale = batch["next_chunk_stale"].nonzero().squeeze(-1)
+        if len(stale) == 0:
+            return a_next
+        s_next = batch["next_obs"][stale]
+        w_next, _ = self.actor(s_next, generator=generator)
+        a_next = a_next.clone()
+        a_next[stale] = base.sample_conditioned(s_next, w_next.reshape(-1, *self.noise_shape)).flatten(1)
+        return a_next
+
+    def mark_stale(self, batch: dict[str, Tensor], updates_done: int) -> dict[str, Tensor]:
+        """The batch with `next_chunk_stale` [B]: rows that bootstrap whose kept a' was made more than
+        refresh_max_age updates ago (the batch unchanged without a cap or without the rows' update counts)."""
+        if not self.cfg.refresh_max_age or UPDATES_FIELD not in batch:
+            return batch
+        age = updates_done - batch[UPDATES_FIELD]
+        return {**batch, "next_chunk_stale": (age > self.cfg.refresh_max_age) & ~batch["terminal"].bool()}
 
     def critic_step(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None):
         """One TD step of Q^A on executed chunks (time-limit truncations bootstrap). Returns (q, loss)."""
@@ -480,22 +511,25 @@ class DSRLNAAgent(nn.Module):
                 "q_std_heads": q.std(-1).mean().item()}
 
     def train_round(self, sample_fn: Callable[[], dict[str, Tensor]], base, generator: torch.Generator | None = None,
-                    gradient_steps: int | None = None) -> dict[str, float]:
+                    gradient_steps: int | None = None, updates_done: int = 0) -> dict[str, float]:
         """The reference's training call: `gradient_steps` (default cfg.gradient_steps) gradient steps, each on a
         fresh batch sample_fn(), then cfg.noise_critic_steps distillation steps once, each on a fresh batch.
-        Under update_path='per_step', `gradient_steps` x update(sample_fn()) instead. Returns the last step's stats."""
+        Under update_path='per_step', `gradient_steps` x update(sample_fn()) instead. `updates_done`: the learner's
+        updates before this call (the age of a kept a', refresh_max_age). Returns the last step's stats."""
         steps = self.cfg.gradient_steps if gradient_steps is None else gradient_steps
         if self.cfg.update_path == "per_step":
             stats = {}
             for _ in range(steps):
                 stats = self._update_per_step(sample_fn(), base, generator)
             return stats
-        batches = [sample_fn() for _ in range(steps)]
+        batches = [self.mark_stale(sample_fn(), updates_done + i) for i in range(steps)]
         distill_batches = [sample_fn() for _ in range(self.cfg.noise_critic_steps)]
         first, fresh_pairs = self._prefetch(batches[0] if batches else None, distill_batches, base, generator)
         stats = {}
         for batch in [first, *batches[1:]] if batches else []:
             stats = self.gradient_step(batch, base, generator)
+        if batches and "next_chunk_stale" in batches[0]:
+            stats["td_exact_frac"] = torch.cat([b["next_chunk_stale"] for b in batches]).float().mean().item()
         return {**stats, "q_noise_loss": self.distill(distill_batches, base, generator, fresh_pairs)}
 
     def _kept_chunk(self, batch: dict[str, Tensor]) -> Tensor | None:

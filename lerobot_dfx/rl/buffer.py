@@ -14,6 +14,8 @@ With `next_chunks=True` a row also keeps a TD bootstrap chunk a' = pi_dp(s', w')
 td_bootstrap='refreshed', `lerobot_dfx.agents.bootstrap`) and when it was made (`next_chunk_made`: a refresh
 counter; MISSING until made, NOT_NEEDED for terminal rows, which never bootstrap). `add` does not take them: a new
 row has none, and `sample` draws only rows whose a' exists (a new row waits for the next collection's base call).
+With `next_chunk_updates=True` (DSRL-NA's refresh_max_age > 0) a row also keeps the learner's update count when its
+a' was made (`next_chunk_updates`), from which the learner reads how far the a' lags the actor.
 `stored_fields` is what a checkpoint holds (`fields` plus these).
 """
 
@@ -27,12 +29,13 @@ from lerobot_dfx.devices import CPU, randint
 FIELDS = ("obs", "noise", "chunk", "reward", "next_obs", "terminal", "truncated", "executed", "nsteps")
 DISTILL_FIELDS = ("distill_noise", "distill_chunk")
 NEXT_CHUNK_FIELDS = ("next_chunk", "next_chunk_made")
+UPDATES_FIELD = "next_chunk_updates"  # the learner's update count when a row's a' was made
 MISSING, NOT_NEEDED = -1, 2**62  # next_chunk_made of a row without a' and of a terminal row
 
 
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, noise_dim: int, chunk_dim: int, distill_pairs: int = 0,
-                 device: torch.device | str = CPU, next_chunks: bool = False):
+                 device: torch.device | str = CPU, next_chunks: bool = False, next_chunk_updates: bool = False):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
         self.capacity = capacity
@@ -60,7 +63,13 @@ class ReplayBuffer:
         if next_chunks:
             self.data["next_chunk"] = torch.zeros(capacity, chunk_dim, device=device)
             self.data["next_chunk_made"] = torch.full((capacity,), MISSING, dtype=torch.long, device=device)
-        self.stored_fields = self.fields + (NEXT_CHUNK_FIELDS if next_chunks else ())
+        if next_chunk_updates and not next_chunks:
+            raise ValueError("next_chunk_updates needs next_chunks: it stamps when a row's a' was made")
+        self.next_chunk_updates = next_chunk_updates
+        if next_chunk_updates:
+            self.data[UPDATES_FIELD] = torch.zeros(capacity, dtype=torch.long, device=device)
+        self.stored_fields = (self.fields + (NEXT_CHUNK_FIELDS if next_chunks else ())
+                              + ((UPDATES_FIELD,) if next_chunk_updates else ()))
         self.size = 0
         self.ptr = 0
 
@@ -105,10 +114,13 @@ class ReplayBuffer:
         idx = torch.topk(made, min(count, self.size), largest=False).indices  # NOT_NEEDED sorts last
         return idx[made[idx] != NOT_NEEDED]
 
-    def set_next_chunks(self, idx: Tensor, chunks: Tensor, made: int) -> None:
-        """a' of rows idx [R] (chunks [R, chunk_dim]), made at refresh count `made`."""
+    def set_next_chunks(self, idx: Tensor, chunks: Tensor, made: int, updates: int = 0) -> None:
+        """a' of rows idx [R] (chunks [R, chunk_dim]), made at refresh count `made` and (next_chunk_updates) after
+        `updates` learner updates."""
         self.data["next_chunk"][idx] = chunks.reshape(len(idx), -1).to(self.data["next_chunk"].dtype)
         self.data["next_chunk_made"][idx] = made
+        if UPDATES_FIELD in self.data:
+            self.data[UPDATES_FIELD][idx] = updates
 
     def state_dict(self) -> dict[str, Tensor]:
         """The first `size` rows of every field and the write pointer, as CPU tensors (for the checkpoints)."""

@@ -137,7 +137,8 @@ class Trainer:
         pairs = self.agent.row_pairs(cfg.exploration.spec().m) if hasattr(self.agent, "row_pairs") else 0
         self.buffer = ReplayBuffer(cfg.buffer_capacity, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1],
                                    dims["chunk_dim"], distill_pairs=pairs,
-                                   device=self.base.device, next_chunks=getattr(self.agent, "refresh_rows", 0) > 0)
+                                   device=self.base.device, next_chunks=getattr(self.agent, "refresh_rows", 0) > 0,
+                                   next_chunk_updates=getattr(cfg.algorithm, "refresh_max_age", 0) > 0)
         # DSRL-NA learns from one-step rows; ResFiT from n-step rows built per agent.
         self.nstep = NStepAccumulator(getattr(cfg.algorithm, "n_step", 1), cfg.algorithm.gamma, cfg.n_envs)
         self.offline = load_demo_replay(cfg, self.base) if cfg.uses_demos() else None
@@ -170,7 +171,7 @@ class Trainer:
 
             self.streams["td_bootstrap"] = torch.Generator().manual_seed(stream_seed(self.shard_seed, "td_bootstrap"))
             self.collector.refresher = NextChunkRefresher(self.agent, self.buffer, self.agent.refresh_rows,
-                                                          self.streams["td_bootstrap"])
+                                                          self.streams["td_bootstrap"], clock=lambda: self.loop.updates)
         # One evaluation policy per mode. Each evaluation restarts its noise from this seed (the same for every mode
         # and method), so the policies' streams need no checkpoint.
         self.eval_noise_seed = stream_seed(cfg.seed, "eval_noise")
@@ -278,7 +279,8 @@ class Trainer:
         sample = lambda: sample_batch(self.buffer, self.offline, algo_cfg, self.generator)  # noqa: E731
         with torch_threads(self.learner_threads):
             if hasattr(self.agent, "train_round"):
-                loop.last = self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps)
+                loop.last = self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps,
+                                                   updates_done=loop.updates)
             else:
                 for _ in range(steps):
                     loop.last = self.agent.update(sample(), self.base, self.generator)
@@ -339,6 +341,8 @@ class Trainer:
                **self.timer.snapshot(wall)}
         if self.collector.refresher is not None:  # how far the TD target's a' lag the actor, in refreshes
             row["next_chunk_age"] = self.collector.refresher.mean_age()
+            if self.buffer.next_chunk_updates:  # and in learner updates (refresh_max_age caps what the TD target uses)
+                row["next_chunk_age_updates"] = self.collector.refresher.mean_age_updates()
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
         self.keep_if_best(candidates)
         row["best_env_steps"] = self.keeper.best.env_steps
