@@ -1,4 +1,4 @@
-# lerobot-dfx sweep --experiment=configs/experiments/can_compare.yaml --jobs=2 --order=seeds
+# lerobot-dfx sweep --experiment=configs/experiments/can_compare.yaml --jobs=1 --order=seeds
 # The comparison on RoboMimic Can, where the paper says methods separate: vanilla, dfexpense and maxq, 3 paired
 # seeds, on the pinned zoo Can base (docs/results/can_compare/base: 0.24 over 100 episodes) with the Can CPU config
 # (configs/dsrl/can_cpu.yaml: Lift's learner, a first-try budget of 30k env steps). Whether the best method clearly

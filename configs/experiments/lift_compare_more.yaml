@@ -1,4 +1,4 @@
-# lerobot-dfx sweep --experiment=configs/experiments/lift_compare_more.yaml --jobs=2 --order=seeds
+# lerobot-dfx sweep --experiment=configs/experiments/lift_compare_more.yaml --jobs=1 --order=seeds
 # Lift's other methods and ablations, seeds 0-2 of lift_compare.yaml (the same run folder: each pairs with those
 # seeds' vanilla / dfexpense runs), the same config and pinned base: Max-Q with BC-SR, E3B-State, Plan2Explore,
 # DF-ExpEnse without BC-SR and with per-agent normalization. 15 runs ~7.5 CPU-hours.

@@ -1,4 +1,4 @@
-# lerobot-dfx sweep --experiment=configs/experiments/lift_resfit.yaml --jobs=2 --order=seeds
+# lerobot-dfx sweep --experiment=configs/experiments/lift_resfit.yaml --jobs=1 --order=seeds
 # ResFiT where a residual can matter: Lift from the pinned base (0.34), dfexpense vs vanilla, 3 paired seeds, with
 # the reference's units converted (configs/resfit/lift_cpu.yaml, docs/resfit_units.md). Not run yet.
 name: lift_resfit
