@@ -29,6 +29,8 @@ import numpy as np
 from gymnasium import spaces
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
+from lerobot_dfx.validation import one_of
+
 PROPRIO_KEYS = ("eef_pos", "eef_quat", "gripper_qpos")
 
 
@@ -50,6 +52,13 @@ class RobosuiteTaskConfig:
     env_configuration: str | None = None
     # Extra keyword arguments for robosuite.make.
     env_kwargs: dict = field(default_factory=dict)
+    # robosuite's control loop without its per-substep bookkeeping (envs/robosuite_fast.py: the same numbers, bit
+    # for bit, in less time); False runs robosuite's own code.
+    fast_control: bool = True
+
+    def __post_init__(self):
+        one_of(self, "terminate_on_success", (True, False))
+        one_of(self, "fast_control", (True, False))
 
 
 def _errors_when_quiet(record: logging.LogRecord) -> bool:
@@ -125,7 +134,7 @@ class RobosuiteEnv(gym.Env):
         self.render_mode = render_mode
         self._env = _suite_make(config, render=render_mode == "rgb_array")
         self.n_arms = len(config.robots)
-        self._env.reset()
+        self._reset_suite()
         raw = self._env._get_observations(force_update=True)
         obs = self._observation(raw)
         self.observation_space = spaces.Dict(
@@ -139,6 +148,14 @@ class RobosuiteEnv(gym.Env):
         low, high = self._env.action_spec
         self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self._steps, self._succeeded, self._last_raw = 0, False, raw
+
+    def _reset_suite(self) -> None:
+        """robosuite's reset, which rebuilds the controllers; then the fast control loop on the new ones."""
+        self._env.reset()
+        if self.config.fast_control:
+            from lerobot_dfx.envs.robosuite_fast import speed_up
+
+            speed_up(self._env)
 
     def _observation(self, raw: dict) -> dict[str, np.ndarray]:
         proprio = [raw[f"robot{i}_{key}"] for i in range(self.n_arms) for key in PROPRIO_KEYS]
@@ -156,7 +173,7 @@ class RobosuiteEnv(gym.Env):
         if seed is not None:
             # The placement samplers hold robosuite's own Generator: reseed it in place so they see it.
             self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
-        self._env.reset()
+        self._reset_suite()
         # robosuite's reset observations leave object sensors that read the observation cache at zero (its cache
         # is cleared during reset); a second, forced read gives the true state.
         raw = self._env._get_observations(force_update=True)
