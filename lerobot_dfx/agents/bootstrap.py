@@ -61,18 +61,20 @@ class NextChunkRefresher:
         self.count += 1
         self._pending = None
 
+    def _ready(self, field: str) -> Tensor:
+        """`field` of the rows that bootstrap and have their a'."""
+        made = self.buffer.data["next_chunk_made"][: self.buffer.size]
+        return self.buffer.data[field][: self.buffer.size][(made != NOT_NEEDED) & (made >= 0)]
+
     def mean_age(self) -> float:
         """Refreshes since the rows' a' were made, averaged over the rows that bootstrap and have one (a metric)."""
-        made = self.buffer.data["next_chunk_made"][: self.buffer.size]
-        made = made[(made != NOT_NEEDED) & (made >= 0)]
+        made = self._ready("next_chunk_made")
         return float((self.count or 0) - made.float().mean() - 1) if len(made) else float("nan")
 
     def mean_age_updates(self) -> float:
         """Learner updates since the rows' a' were made, averaged over the rows that bootstrap and have one (a metric
         of buffers that keep the update count; nan otherwise)."""
-        data, size = self.buffer.data, self.buffer.size
-        if UPDATES_FIELD not in data:
+        if UPDATES_FIELD not in self.buffer.data:
             return float("nan")
-        made = data["next_chunk_made"][:size]
-        ready = (made != NOT_NEEDED) & (made >= 0)
-        return float(self.clock() - data[UPDATES_FIELD][:size][ready].float().mean()) if ready.any() else float("nan")
+        made = self._ready(UPDATES_FIELD)
+        return float(self.clock() - made.float().mean()) if len(made) else float("nan")

@@ -50,10 +50,6 @@ def _fix_action_dim(robot) -> None:
                                                    "__module__": cls.__module__})
 
 
-def _site_id(sim, name: str) -> int:
-    return sim.model.site_name2id(name)
-
-
 def _controller_base_pose(self, controller_name):
     """CompositeController.get_controller_base_pose: the part's center site pose (copies, as robosuite's)."""
     controller = self.part_controllers[controller_name]
@@ -65,7 +61,7 @@ def _controller_base_pose(self, controller_name):
 def _cached_site(controller, name: str, sim) -> int:
     cache = controller.__dict__.setdefault("_dfx_site_ids", {})
     if name not in cache:
-        cache[name] = _site_id(sim, name)
+        cache[name] = sim.model.site_name2id(name)
     return cache[name]
 
 
