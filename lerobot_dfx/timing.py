@@ -14,17 +14,23 @@ so a phase's time splits into its parts and the rest (the learner's network step
 `charge` is a no-op when no timer is active (the base and the envs are also used outside a finetune), and only the
 outermost part counts, so a part inside another is not charged twice. A phase opened inside another (saving the
 best policy during an evaluation) counts for itself, not for the outer one.
+
+Each thread has its own open phase and part: with `--overlap_learning` the learner's rounds run in a thread of
+their own (`lerobot_dfx.rl.overlap`), as phase `learn`, while the loop's thread collects. The phases then overlap
+in wall time (their fractions of the wall sum to more than 1), and the collection's wait for a round still running
+when the fleet decides is its part `learner_wait`.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 PHASES = ("collect", "learn", "eval", "checkpoint", "save")
-PARTS = ("base", "env", "scoring")
+PARTS = ("base", "env", "scoring", "learner_wait")
 _ACTIVE: RunTimer | None = None
 
 
@@ -33,45 +39,58 @@ class RunTimer:
 
     def __init__(self, offset: dict[str, float] | None = None):
         self.seconds: dict[str, float] = defaultdict(float, offset or {})
-        self._phase: str | None = None
-        self._part_open = False
-        self._open: list[tuple[str, float]] = []  # (phase, start) of each open phase, outermost first
+        self._lock = threading.Lock()  # threads add to `seconds` (a learner thread beside the loop's)
+        self._local = threading.local()  # per thread: its open phase, whether a part is open, its open phases
+
+    @property
+    def _state(self):
+        local = self._local
+        if not hasattr(local, "open"):
+            local.phase, local.part_open, local.open = None, False, []  # (phase, start) of each open phase
+        return local
+
+    def _add(self, key: str, seconds: float) -> None:
+        with self._lock:
+            self.seconds[key] += seconds
 
     @contextmanager
     def phase(self, name: str) -> Iterator[None]:
         if name not in PHASES:
             raise ValueError(f"phase must be one of {PHASES}, got {name!r}")
-        outer, self._phase, part_open = self._phase, name, self._part_open
-        self._part_open, start = False, time.perf_counter()
-        self._open.append((name, start))
+        state = self._state
+        outer, state.phase, part_open = state.phase, name, state.part_open
+        state.part_open, start = False, time.perf_counter()
+        state.open.append((name, start))
         try:
             yield
         finally:
             elapsed = time.perf_counter() - start
-            self._open.pop()
-            self.seconds[name] += elapsed
+            state.open.pop()
+            self._add(name, elapsed)
             if outer is not None:  # a phase inside another (saving the best policy during an evaluation): its own
-                self.seconds[outer] -= elapsed
-            self._phase, self._part_open = outer, part_open
+                self._add(outer, -elapsed)
+            state.phase, state.part_open = outer, part_open
 
     @contextmanager
     def part(self, name: str) -> Iterator[None]:
-        if self._phase is None or self._part_open:
+        state = self._state
+        if state.phase is None or state.part_open:
             yield
             return
-        self._part_open, start = True, time.perf_counter()
+        state.part_open, start, phase = True, time.perf_counter(), state.phase
         try:
             yield
         finally:
-            self.seconds[f"{self._phase}/{name}"] += time.perf_counter() - start
-            self._part_open = False
+            self._add(f"{phase}/{name}", time.perf_counter() - start)
+            state.part_open = False
 
     def totals(self) -> dict[str, float]:
-        """Seconds so far, the open phases' time up to now included (a snapshot taken during an evaluation counts
-        the evaluation so far, as its parts do)."""
-        seconds, now = defaultdict(float, self.seconds), time.perf_counter()
-        inner = 0.0
-        for name, start in reversed(self._open):
+        """Seconds so far, the calling thread's open phases' time up to now included (a snapshot taken during an
+        evaluation counts the evaluation so far, as its parts do)."""
+        with self._lock:
+            seconds = defaultdict(float, self.seconds)
+        now, inner = time.perf_counter(), 0.0
+        for name, start in reversed(self._state.open):
             elapsed = now - start
             seconds[name] += elapsed - inner
             inner = elapsed

@@ -129,6 +129,11 @@ class FinetuneConfig:
     # loop from 214 to 198 s on a 2-core machine (docs/learner.md), but the float rounding, and so the curve,
     # differs from one thread's, on which the defaults were measured: one thread by default.
     learner_threads: int = 1
+    # Run the learner's rounds in a thread beside the fleet's env steps, so that on a 2-core machine the envs'
+    # subprocesses step while the learner computes (lerobot_dfx/rl/overlap.py): a decision then sees the actor of
+    # one round earlier, and rows finished meanwhile enter the buffer at the next decision. One process only, with
+    # learner_threads = torch_threads; it pays where envs step in subprocesses (robosuite), not on the built-in task.
+    overlap_learning: bool = False
     # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
     # --rerun.mode=spawn|connect|save (default off), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)

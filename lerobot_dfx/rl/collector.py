@@ -235,8 +235,15 @@ class FleetCollector:
                                         group=self.ctx.cluster_group)
         return int(total.item())
 
-    def _decide_due(self, chunk_len: int) -> np.ndarray:
+    def deciding(self) -> bool:
+        """Whether some agent of this process decides at the next env step (in step: the whole fleet, once no agent
+        is mid-chunk; one process only: under torchrun the fleet's decision also depends on the other shards)."""
+        due = self.step_in_chunk >= self.base.n_action_steps
+        return bool(due.all() if self.in_step else due.any())
+
+    def decide_due(self) -> np.ndarray:
         """Decide for the agents due at this env step; returns the agents that step (the others are held)."""
+        chunk_len = self.base.n_action_steps
         need = np.flatnonzero(self.step_in_chunk >= chunk_len)
         if self.in_step:  # the fleet decides together once no agent of it is mid-chunk; until then the ended wait
             if self._cluster_sum(self.n - len(need)) == 0:
@@ -252,8 +259,12 @@ class FleetCollector:
     # ---- one env step of the whole fleet ------------------------------------------------------------------------
     def step(self) -> dict[str, Tensor] | None:
         """Advance every agent by one env step; returns the replay rows of the decisions that finished (or None)."""
+        return self.advance(self.decide_due())
+
+    def advance(self, active: np.ndarray) -> dict[str, Tensor] | None:
+        """The env step after `decide_due` (which returned `active`): the learner may run between the two
+        (--overlap_learning), the step itself reads no network of the agent."""
         chunk_len = self.base.n_action_steps
-        active = self._decide_due(chunk_len)
         actions = self.env_chunk[np.arange(self.n), np.minimum(self.step_in_chunk, chunk_len - 1)]
         # A shard whose agents all wait for the other shards' chunks steps none: its observations stay as they are.
         with charge("env"):

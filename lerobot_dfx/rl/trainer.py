@@ -17,6 +17,7 @@ saves, every shard checkpoints its own replay buffer and RNGs.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import shutil
@@ -33,7 +34,7 @@ from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.keeper import BestPolicyKeeper, candidate, candidate_of_row, deployed_mode_of_row
 from lerobot_dfx.rl.metrics import MetricsLog
 from lerobot_dfx.rl.tracking import run_trackers
-from lerobot_dfx.timing import RunTimer, use_timer
+from lerobot_dfx.timing import RunTimer, charge, use_timer
 from lerobot_dfx.utils import learner_threads, machine_record, stream_seed, torch_threads
 
 BEST_DIR = "best"  # the run's best policy, beside the final one at the run folder's root
@@ -105,6 +106,15 @@ class Trainer:
         from lerobot_dfx.envs import get_task
 
         self.metric = get_task(cfg.task).metric  # 'success' or 'return': what the kept policies are chosen by
+        # --overlap_learning: the learner's rounds run in a thread beside the env steps (rl/overlap.py), with the
+        # rows finished meanwhile waiting for the round (queued) and its updates counted when it is joined.
+        self.background, self.queued, self.running_steps, self.explorer_losses = None, [], 0, {}
+        self.lag: list[int] = []  # per overlapped decision: the updates owed but not yet run (policy lag)
+        if cfg.overlap_learning:
+            from lerobot_dfx.rl.overlap import BackgroundRound, check_overlap
+
+            check_overlap(self.world, self.learner_threads, cfg.torch_threads)
+            self.background = BackgroundRound()
         self._load_inputs()
         if replace and self.main:
             shutil.rmtree(out)
@@ -161,6 +171,10 @@ class Trainer:
             share_learner_(self.agent, self.ctx)
         self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
                                         explorer=self.explorer, ctx=self.ctx, in_step=cfg.fleet_in_step)
+        if self.background is not None:  # the learner's thread keeps most of a core beside the fleet's envs
+            from lerobot_dfx.rl.overlap import nice_env_workers
+
+            nice_env_workers(self.venv)
         self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
         # The run's named random streams, each checkpointed: the updates' (replay sampling) is theirs alone.
         self.streams = {"update": self.generator, **self.collector.streams()}
@@ -237,17 +251,90 @@ class Trainer:
 
     def run_loop(self) -> None:
         cfg = self.cfg
+        step = self.sequential_step if self.background is None else self.overlapped_step
         while True:
             steps = self.env_steps
             if steps >= self.loop.next_eval or steps >= cfg.total_env_steps:
+                self.settle_learner()
                 self.evaluate_and_checkpoint(steps)
                 if steps >= cfg.total_env_steps:
                     return
-            with self.timer.phase("collect"):
-                decisions, buffered, shards_without_rows = self.collect_step()
-            if decisions and buffered >= cfg.learning_starts and not shards_without_rows:
-                with self.timer.phase("learn"):
-                    self.train(decisions)
+            step()
+
+    def sequential_step(self) -> None:
+        """One env step of the fleet, then the updates its finished decisions owe."""
+        with self.timer.phase("collect"):
+            decisions, buffered, shards_without_rows = self.collect_step()
+        if self.learning(decisions, buffered, shards_without_rows):
+            with self.timer.phase("learn"):
+                self.train(decisions)
+
+    def learning(self, decisions: int, buffered: int, shards_without_rows: int) -> bool:
+        """Whether the decisions just finished owe updates: once the buffer holds learning_starts rows and every
+        shard has rows the learner can sample."""
+        return bool(decisions) and buffered >= self.cfg.learning_starts and not shards_without_rows
+
+    def overlapped_step(self) -> None:
+        """One env step of the fleet with the learner's round beside it (rl/overlap.py): a due decision first waits
+        for the running round, then the round owed so far starts, then the fleet steps."""
+        with self.timer.phase("collect"):
+            if self.collector.deciding():
+                self.join_round()
+                self.lag.append(int(self.loop.owed_updates))  # the updates this decision's actor has not had
+            active = self.collector.decide_due()
+            self.start_round()
+            rows = self.collector.advance(active)
+            self.bar.update(self.cfg.n_envs)
+            if rows is not None:
+                self.queued.append(rows)
+            if not self.background.running:
+                self.buffer_queued()
+
+    def join_round(self) -> None:
+        """Wait for the running round (part learner_wait), count its updates, and buffer the rows that waited."""
+        with charge("learner_wait"):
+            if self.background.join():
+                self.loop.updates += self.running_steps
+                self.loop.last.update(self.explorer_losses)
+                self.running_steps, self.explorer_losses = 0, {}
+        self.buffer_queued()
+
+    def buffer_queued(self) -> None:
+        """The rows that finished meanwhile into the buffer, in order, each step's owing its updates."""
+        for rows in self.queued:
+            decisions = len(rows["reward"])
+            if (rows := self.nstep.add(rows)) is not None:
+                self.buffer.add(**rows)
+            waiting = self.loop.updates == 0 and self.buffer.sampleable() == 0
+            if self.learning(decisions, len(self.buffer), int(waiting)):
+                self.owe(decisions)
+        self.queued = []
+
+    def start_round(self) -> None:
+        """The whole updates owed so far as one round in the background (the baseline's models learn here)."""
+        steps = int(self.loop.owed_updates)
+        if steps == 0 or self.background.running:
+            return
+        self.loop.owed_updates -= steps
+        self.running_steps = steps
+        updates_done = self.loop.updates
+
+        def round_() -> None:
+            with self.timer.phase("learn"):
+                self.loop.last = self.agent_round(steps, updates_done)
+
+        self.background.start(round_)
+        self.explorer_round(steps, self.explorer_losses)  # beside the round, in this thread (it observes here)
+
+    def settle_learner(self) -> None:
+        """Before an evaluation or a checkpoint: the running round joined, the waiting rows buffered and the
+        updates they owe run, as the sequential loop would have (a no-op there)."""
+        if self.background is None:
+            return
+        with self.timer.phase("collect"):
+            self.join_round()
+        with self.timer.phase("learn"):
+            self.learn_owed()
 
     def collect_step(self) -> tuple[int, int, int]:
         """One env step of the fleet; the finished decisions' rows into the buffer. Returns the fleet's number of
@@ -271,23 +358,42 @@ class Trainer:
         """`gradient_steps` updates per finished fleet decision round (fractional rounds owed to later steps), as
         one training call of the agent: DSRL-NA's `train_round` (its gradient steps, then the noise critic's
         distillation once, as the reference), ResFiT's updates one by one."""
-        algo_cfg, loop = self.cfg.algorithm, self.loop
-        loop.owed_updates += algo_cfg.gradient_steps * decisions / (self.cfg.n_envs * self.world)
+        self.owe(decisions)
+        self.learn_owed()
+
+    def owe(self, decisions: int) -> None:
+        self.loop.owed_updates += self.cfg.algorithm.gradient_steps * decisions / (self.cfg.n_envs * self.world)
+
+    def learn_owed(self) -> None:
+        """The whole updates owed, now, in this thread."""
+        loop = self.loop
         steps = int(loop.owed_updates)
         if steps == 0:
             return
+        loop.last = self.agent_round(steps, loop.updates)
+        self.explorer_round(steps, loop.last)
+        loop.updates += steps
+        loop.owed_updates -= steps
+
+    def agent_round(self, steps: int, updates_done: int) -> dict:
+        """`steps` updates of the agent; returns the last update's losses."""
+        algo_cfg = self.cfg.algorithm
         sample = lambda: sample_batch(self.buffer, self.offline, algo_cfg, self.generator)  # noqa: E731
         with torch_threads(self.learner_threads):
             if hasattr(self.agent, "train_round"):
-                loop.last = self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps,
-                                                   updates_done=loop.updates)
-            else:
-                for _ in range(steps):
-                    loop.last = self.agent.update(sample(), self.base, self.generator)
-            for _ in range(steps if self.explorer is not None else 0):  # the baseline's models learn at its pace
-                loop.last.update(self.explorer.update(self.streams["explorer"]))
-        loop.updates += steps
-        loop.owed_updates -= steps
+                return self.agent.train_round(sample, self.base, self.generator, gradient_steps=steps,
+                                              updates_done=updates_done)
+            for _ in range(steps):
+                last = self.agent.update(sample(), self.base, self.generator)
+            return last
+
+    def explorer_round(self, steps: int, losses: dict) -> None:
+        """The baseline's models learn at the agent's pace (`steps` updates), their losses added to `losses`."""
+        if self.explorer is None:
+            return
+        with torch_threads(self.learner_threads):
+            for _ in range(steps):
+                losses.update(self.explorer.update(self.streams["explorer"]))
 
     # ---- evaluation, checkpoints ---------------------------------------------------------------------------------
     def _make_eval_venv(self):
@@ -343,6 +449,9 @@ class Trainer:
             row["next_chunk_age"] = self.collector.refresher.mean_age()
             if self.buffer.next_chunk_updates:  # and in learner updates (refresh_max_age caps what the TD target uses)
                 row["next_chunk_age_updates"] = self.collector.refresher.mean_age_updates()
+        if self.background is not None:  # the policy lag of the decisions since the last evaluation, in updates
+            row["learner_lag_updates"] = float(np.mean(self.lag)) if self.lag else 0.0
+            self.lag = []
         row["env_steps"] = steps  # the collector's snapshot counts this shard's steps only
         self.keep_if_best(candidates)
         row["best_env_steps"] = self.keeper.best.env_steps
@@ -405,6 +514,9 @@ class Trainer:
 
     # ---- the end -------------------------------------------------------------------------------------------------
     def close(self) -> None:
+        if self.background is not None and self.background.running:  # a run stopped by an error mid-round
+            with contextlib.suppress(BaseException):
+                self.background.join()
         self.bar.close()
         if self.metrics is not None:
             self.metrics.close()

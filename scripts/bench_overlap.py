@@ -1,0 +1,74 @@
+"""Collection and learning, sequential against overlapped (--overlap_learning, lerobot_dfx/rl/overlap.py): the
+Lift CPU config's loop on the pinned Lift base, side by side in one process, in turn.
+
+    .venv/bin/python scripts/bench_overlap.py [--config configs/dsrl/lift_cpu.yaml] \
+        [--base docs/results/lift_compare/base] [--steps 3000] [--rounds 1] [--not-niced] [-- <more finetune flags>]
+
+Each side is `lerobot-dfx finetune` of the config with the same seed for `--steps` env steps, learning from the
+100th replay row on (the config's learning_starts of 1,000 rows would leave 4,000 env steps without a learner:
+a run's first 13%, the rest of it learns), evaluated only at its ends on one episode (the evaluations are not what is
+compared) and without held-out evaluations. Compared: the loop's wall time, i.e. the run's wall time less its
+evaluations, checkpoints and saves, per 1,000 env steps. Rounds alternate the order of the sides. Prints each
+run's loop seconds, its learner and env seconds and the overlapped run's wait for the learner, then
+`collection/learning overlap speedup: <x>x` (the median of the rounds' ratios).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+from pathlib import Path
+
+from lerobot_dfx.cli import main as cli
+from lerobot_dfx.rl import overlap
+
+SIDES = {"sequential": "false", "overlapped": "true"}
+NOT_NICED = "overlapped, envs not niced"  # --not-niced: a third side, the env workers left at the learner's priority
+
+
+def run_side(config: str, base: str, steps: int, overlap: str, out: Path, extra: list[str]) -> dict:
+    args = ["finetune", f"--config_path={config}", f"--base.path={base}", f"--output_dir={out}",
+            f"--total_env_steps={steps}", f"--eval_every={steps}", "--eval_episodes=1", "--final_eval_episodes=0",
+            f"--checkpoint_every={10 * steps}", "--learning_starts=100", f"--overlap_learning={overlap}", *extra]
+    if cli(args) != 0:
+        raise SystemExit(f"the {overlap=} run failed")
+    summary = json.loads((out / "summary.json").read_text())
+    time_s = summary["time"]
+    loop = summary["wall_s"] - sum(time_s.get(f"time_{p}_s", 0.0) for p in ("eval", "checkpoint", "save"))
+    return {"loop_s": loop, "updates": summary["updates"], **time_s}
+
+
+def timed_side(side: str, args, out: Path) -> dict:
+    overlap.WORKER_NICENESS = 0 if side == NOT_NICED else 5
+    return run_side(args.config, args.base, args.steps, SIDES.get(side, "true"), out, args.extra)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="configs/dsrl/lift_cpu.yaml")
+    parser.add_argument("--base", default="docs/results/lift_compare/base")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--not-niced", action="store_true", help=f"also time the side '{NOT_NICED}'")
+    parser.add_argument("extra", nargs="*", help="more finetune flags (after --), given to both sides")
+    args = parser.parse_args()
+    ratios = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(args.rounds):
+            sides = [*SIDES, *([NOT_NICED] if args.not_niced else [])]
+            got = {side: timed_side(side, args, Path(tmp) / f"side{i}_round{r}")
+                   for i, side in enumerate(sides if r % 2 == 0 else reversed(sides))}
+            for side, t in got.items():
+                wait = t.get("time_collect_learner_wait_s", 0.0)
+                print(f"round {r} {side:>26}: loop {t['loop_s']:7.1f} s ({1000 * t['loop_s'] / args.steps:5.1f} s per "
+                      f"1k env steps), learner {t.get('time_learn_s', 0.0):6.1f} s, collection env "
+                      f"{t.get('time_collect_env_s', 0.0):6.1f} s, waiting for the learner {wait:6.1f} s, "
+                      f"{t['updates']} updates")
+            ratios.append(got["sequential"]["loop_s"] / got["overlapped"]["loop_s"])
+    print(f"collection/learning overlap speedup: {statistics.median(ratios):.2f}x")
+
+
+if __name__ == "__main__":
+    main()
