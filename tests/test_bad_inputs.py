@@ -586,12 +586,9 @@ def test_every_committed_config_passes_the_field_checks(path):
     import draccus
 
     if path.parent.name == "experiments":  # every run of a sweep, as the finetune it launches
-        from lerobot_dfx.commands.finetune import FinetuneConfig
-        from lerobot_dfx.commands.sweep import SweepConfig, expand, load_experiment
+        from test_configs import check_experiment_runs
 
-        SweepConfig(experiment=str(path))
-        runs = expand(load_experiment(path))
-        assert runs and all(draccus.parse(FinetuneConfig, args=run.args[1:]) for run in runs)
+        check_experiment_runs(path)
     elif path.name == "claims.yaml":  # the paper's claims, read by `lerobot-dfx claims`
         from lerobot_dfx.commands.claims import load_spec
 

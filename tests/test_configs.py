@@ -28,13 +28,30 @@ def config_class(path: Path):
     return KINDS[kind]
 
 
+def check_experiment_runs(path: Path) -> None:
+    """Every run of a sweep parses and validates as the finetune it launches: each (task, label) once, with its
+    first seed (every field is checked when the config is made; a parse costs ~30 ms), and its other seeds' runs
+    differ from that one in the seed (an integer >= 0) and the run folder alone."""
+    from lerobot_dfx.commands.sweep import SweepConfig, expand, load_experiment
+
+    SweepConfig(experiment=str(path))
+    runs = expand(load_experiment(path))
+    assert runs
+    first = {}
+    for run in runs:
+        fields = dict(arg[2:].split("=", 1) for arg in run.args[1:])
+        seed, _ = int(fields.pop("seed")), fields.pop("output_dir")
+        assert seed >= 0, run.args
+        if (run.task, run.label) not in first:
+            first[(run.task, run.label)] = fields
+            assert draccus.parse(FinetuneConfig, args=run.args[1:])
+        assert fields == first[(run.task, run.label)], run.args
+
+
 @pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.yaml")), ids=lambda p: str(p.relative_to(CONFIGS)))
 def test_config_file_parses(path):
-    if path.parent.name == "experiments":  # a sweep: every one of its runs parses and validates as a finetune
-        from lerobot_dfx.commands.sweep import expand, load_experiment
-
-        for run in expand(load_experiment(path)):
-            draccus.parse(FinetuneConfig, args=run.args[1:])  # every field is checked when the config is made
+    if path.parent.name == "experiments":  # a sweep: every one of its runs, as the finetune it launches
+        check_experiment_runs(path)
         return
     if path.name == "claims.yaml":  # the paper's claims, read by `lerobot-dfx claims`
         from lerobot_dfx.commands.claims import load_spec
