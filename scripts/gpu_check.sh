@@ -10,6 +10,9 @@
 #       this checks that the path runs and what it costs, not that it learns.
 #   (b) bench: scripts/bench_learner.py with the paper-sized Lift learner (configs/dsrl/lift.yaml's algorithm:
 #       width 2048, K 10, batch 256, 30 gradient steps and 10 noise-critic steps per round) on the GPU.
+#   (c) bench: scripts/bench_hub_base.py, a Hub-sized base through finetune and lerobot-eval.
+#   (d) bench: scripts/bench_compiled_base.py, the base through torch.compile (--compile_base=true: CUDA graphs)
+#       against the traced U-Net per batch size, chunks within 1e-5 (COMPILE_TIMEOUT, 300 s).
 #
 # Usage (from the repository root):
 #   bash scripts/gpu_check.sh                                   # on the GPU machine
@@ -134,6 +137,13 @@ timeout "${HUB_TIMEOUT:-600}" "$PY" scripts/bench_hub_base.py --device="$DEVICE"
   | grep -v "it/s\|ep/s" | tee "$RESULTS/bench_hub_base.txt"
 rc=${PIPESTATUS[0]}
 record "bench_hub_base" "$t" "$rc"
+
+# ---- (d) the frozen base through torch.compile (--compile_base: CUDA graphs) against the traced U-Net ------------
+t=$(now)
+timeout "${COMPILE_TIMEOUT:-300}" "$PY" scripts/bench_compiled_base.py --device="$DEVICE" ${BASE:+--base="$BASE"} \
+  2>&1 | tee "$RESULTS/bench_compiled_base.txt"
+rc=${PIPESTATUS[0]}
+record "bench_compiled_base" "$t" "$rc"
 
 echo "gpu_check: timings (also in $TIMINGS):"
 cat "$TIMINGS"

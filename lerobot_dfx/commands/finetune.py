@@ -134,6 +134,10 @@ class FinetuneConfig:
     # one round earlier, and rows finished meanwhile enter the buffer at the next decision. One process only, with
     # learner_threads = torch_threads; it pays where envs step in subprocesses (robosuite), not on the built-in task.
     overlap_learning: bool = False
+    # Sample the frozen base through torch.compile instead of the traced U-Net: on a GPU (--device=cuda) its calls
+    # become CUDA graphs (mode reduce-overhead), batches padded to a few sizes; falls back to the eager U-Net where
+    # compiling fails (lerobot_dfx/policies/compiled_base.py). Not for the CPU: inductor made the U-Net slower there.
+    compile_base: bool = False
     # Stream the exploration (candidate scores, chosen candidates, paths, episodes, training curves) to Rerun:
     # --rerun.mode=spawn|connect|save (default off), see docs/rerun.md.
     rerun: RerunConfig = field(default_factory=RerunConfig)
@@ -163,6 +167,8 @@ class FinetuneConfig:
         require(self, "policy_mode", self.policy_mode == "best" or self.policy_mode in self.eval_modes,
                 f"'best' or one of eval_modes {self.eval_modes}: a kept policy is chosen by its evaluations")
         at_least(self, "final_eval_episodes", 0, none_ok=True)
+        require(self, "overlap_learning", not (self.overlap_learning and self.compile_base),
+                "false with --compile_base=true (a compiled base's CUDA graphs are not shared across threads)")
         if self.final_eval_episodes is None:
             self.final_eval_episodes = self.eval_episodes
         one_of(self, "push_policy", ("best", "final"))

@@ -147,11 +147,12 @@ class FrozenBase:
     Weights never receive gradients (requires_grad is off and sampling runs under no_grad). `fast_sampling`
     replaces the U-Net's Mish modules by a vectorized one and samples through a frozen trace of the U-Net (equal
     to float32 rounding, lerobot_dfx.policies.fast_sampling); False keeps LeRobot's modules as they are (the
-    benchmarks' reference side).
+    benchmarks' reference side). `compile_backend` (e.g. "inductor") samples through torch.compile instead of the
+    trace (lerobot_dfx.policies.compiled_base, CUDA graphs on a GPU); None: off.
     """
 
     def __init__(self, policy, preprocessor, postprocessor, num_inference_steps: int | None = None,
-                 fast_sampling: bool = True):
+                 fast_sampling: bool = True, compile_backend: str | None = None):
         from lerobot.processor import NormalizerProcessorStep, UnnormalizerProcessorStep
 
         self.policy = policy.eval()
@@ -168,6 +169,10 @@ class FrozenBase:
         if fast_sampling:
             use_fast_mish(self.model)
             self._unet = TracedUNet(self.model.unet)
+        if compile_backend is not None:  # instead of the trace (lerobot_dfx.policies.compiled_base: for GPUs)
+            from lerobot_dfx.policies.compiled_base import CompiledUNet
+
+            self._unet = CompiledUNet(self.model.unet, compile_backend)
         if self.config.type == "diffusion":
             self.model.noise_scheduler = self._ddim_scheduler(self.config, fast=fast_sampling)
             self.config.noise_scheduler_type = "DDIM"
@@ -208,6 +213,7 @@ class FrozenBase:
         device: str = "cpu",
         revision: str | None = None,
         fast_sampling: bool = True,
+        compile_backend: str | None = None,
     ) -> FrozenBase:
         check_device(device)
         check_inference_steps(num_inference_steps)
@@ -231,7 +237,8 @@ class FrozenBase:
                 f"processors in {directory} (policy_preprocessor.json / policy_postprocessor.json and their "
                 f"stats) could not be loaded ({type(err).__name__}: {err})"
             ) from err
-        return cls(policy, pre, post, num_inference_steps=num_inference_steps, fast_sampling=fast_sampling)
+        return cls(policy, pre, post, num_inference_steps=num_inference_steps, fast_sampling=fast_sampling,
+                   compile_backend=compile_backend)
 
     # ---- shapes ----------------------------------------------------------------------------------------------
     @property

@@ -135,7 +135,8 @@ class Trainer:
 
         cfg = self.cfg
         self.base = FrozenBase.from_pretrained(cfg.base.path, num_inference_steps=cfg.num_inference_steps,
-                                               device=cfg.device, revision=cfg.base.revision)
+                                               device=cfg.device, revision=cfg.base.revision,
+                                               compile_backend="inductor" if cfg.compile_base else None)
         self.venv = make_vector_env(cfg.task, cfg.n_envs, **cfg.env_kwargs)
         # Made once: heavy envs (robosuite) cost seconds to create in every subprocess.
         self.eval_venv = self._make_eval_venv() if self.main else None
