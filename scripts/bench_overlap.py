@@ -16,28 +16,25 @@ run's loop seconds, its learner and env seconds and the overlapped run's wait fo
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 
-from lerobot_dfx.cli import main as cli
-from lerobot_dfx.rl import overlap
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_runs import run_finetune  # noqa: E402
+
+from lerobot_dfx.rl import overlap  # noqa: E402
 
 SIDES = {"sequential": "false", "overlapped": "true"}
 NOT_NICED = "overlapped, envs not niced"  # --not-niced: a third side, the env workers left at the learner's priority
 
 
-def run_side(config: str, base: str, steps: int, overlap: str, out: Path, extra: list[str]) -> dict:
-    args = ["finetune", f"--config_path={config}", f"--base.path={base}", f"--output_dir={out}",
-            f"--total_env_steps={steps}", f"--eval_every={steps}", "--eval_episodes=1", "--final_eval_episodes=0",
-            f"--checkpoint_every={10 * steps}", "--learning_starts=100", f"--overlap_learning={overlap}", *extra]
-    if cli(args) != 0:
-        raise SystemExit(f"the {overlap=} run failed")
-    summary = json.loads((out / "summary.json").read_text())
-    time_s = summary["time"]
-    loop = summary["wall_s"] - sum(time_s.get(f"time_{p}_s", 0.0) for p in ("eval", "checkpoint", "save"))
-    return {"loop_s": loop, "updates": summary["updates"], **time_s}
+def run_side(config: str, base: str, steps: int, overlapped: str, out: Path, extra: list[str]) -> dict:
+    return run_finetune([f"--config_path={config}", f"--base.path={base}", f"--total_env_steps={steps}",
+                         f"--eval_every={steps}", "--eval_episodes=1", "--final_eval_episodes=0",
+                         f"--checkpoint_every={10 * steps}", "--learning_starts=100", f"--overlap_learning={overlapped}",
+                         *extra], out)
 
 
 def timed_side(side: str, args, out: Path) -> dict:
