@@ -3,6 +3,9 @@ and `lerobot-dfx claims` (verdicts, both files, malformed specs) on small synthe
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 import yaml
@@ -133,6 +136,24 @@ def test_claims_command_reruns_the_reports_and_writes_the_verdicts(tmp_path, cap
     assert "**Caveat:** budget-bound" in md and "\\* M saturates: budget-bound" in summary  # marked, explained
     assert "| supported* |" in summary and "| not run* |" not in summary
     assert "claim rows written to" in capsys.readouterr().out
+
+
+def test_claims_keeps_a_report_whose_runs_did_not_change_and_redoes_one_whose_runs_did(tmp_path):
+    from lerobot_dfx.commands.report import ReportConfig, report
+
+    _results(tmp_path / "compare")
+    cfg = ReportConfig(runs=str(tmp_path / "compare" / "runs"), out=str(tmp_path / "compare"), copy_runs=False,
+                       bootstrap_reps=50)
+    assert "unchanged" not in report(cfg, unchanged_ok=True)  # no report yet: made
+    made = (tmp_path / "compare" / "report.json").stat().st_mtime_ns
+    assert report(cfg, unchanged_ok=True)["unchanged"]
+    assert (tmp_path / "compare" / "report.json").stat().st_mtime_ns == made
+    assert "unchanged" not in report(dataclasses.replace(cfg, bootstrap_reps=60), unchanged_ok=True)  # settings
+    write_run(tmp_path / "compare" / "runs" / "two_route" / "vanilla" / "s3", "two_route", "vanilla", 3,
+              [0.1, 0.2, 0.3, 0.4], STEPS)  # a new run
+    assert "unchanged" not in report(dataclasses.replace(cfg, bootstrap_reps=60), unchanged_ok=True)
+    assert json.loads((tmp_path / "compare" / "report.json").read_text())["two_route"]["vanilla"]["seeds"] == [0, 1, 2, 3]
+    assert "unchanged" not in report(dataclasses.replace(cfg, bootstrap_reps=60))  # plain `report` always redoes
 
 
 @pytest.mark.parametrize("spec, message", [

@@ -5,7 +5,8 @@
 The spec (YAML) lists result folders (`docs/results/<experiment>/`, holding runs under
 `runs/<task>/<label>/s<seed>/`, as `report --copy_runs=true` writes them) and claims (a method against a baseline,
 on the AUC and/or the final score). The command first re-runs `report` on each folder's `runs/` (out: the folder
-itself, copy_runs false), then judges every claim on every task of its folders from the reports' per-seed
+itself, copy_runs false; a folder whose report was computed from the same runs, settings and report code, as its
+`report_inputs.sha256` records, keeps it: builtin_compare's 115 runs took minutes to re-report), then judges every claim on every task of its folders from the reports' per-seed
 numbers, and writes `claims.md` (a table per claim: per task, comparison and metric the seeds paired, the effect,
 P(improvement) and the verdict) and a short table to paste into a README (`claims_summary.md`, next to it).
 
@@ -201,7 +202,8 @@ def load_reports(spec: ClaimsSpec, cfg: ClaimsConfig) -> dict[str, dict | None]:
         if cfg.rerun_reports and (folder / "runs").is_dir():
             try:
                 report(ReportConfig(runs=str(folder / "runs"), out=str(folder), copy_runs=False,
-                                    threshold=spec.threshold, bootstrap_reps=cfg.bootstrap_reps, seed=cfg.seed))
+                                    threshold=spec.threshold, bootstrap_reps=cfg.bootstrap_reps, seed=cfg.seed),
+                       unchanged_ok=True)  # a folder whose runs did not change keeps its report (minutes saved)
             except ConfigError as err:
                 if "no finetune runs" not in str(err):
                     raise

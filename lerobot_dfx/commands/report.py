@@ -29,12 +29,13 @@ of all runs of the task (or --max_env_steps).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import shutil
 from collections import defaultdict
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -418,7 +419,26 @@ def task_section(task: str, methods: dict[str, dict], key: str, cfg: ReportConfi
     return text + f"\n\n![{task}]({task}.png)\n"
 
 
-def report(cfg: ReportConfig) -> dict:
+INPUTS_FILE = "report_inputs.sha256"  # beside report.json: what it was computed from (report(unchanged_ok=True))
+
+
+def report_inputs(runs: list[RunCurve], cfg: ReportConfig) -> str:
+    """A fingerprint of what a report is computed from: every run's files that the report reads, the report's
+    settings (not where it goes) and this module's code."""
+    digest = hashlib.sha256(Path(__file__).read_bytes())
+    settings = {k: v for k, v in asdict(cfg).items() if k not in ("runs", "out", "copy_runs")}
+    digest.update(json.dumps(settings, sort_keys=True).encode())
+    for run in sorted(runs, key=lambda r: str(r.folder)):
+        digest.update(f"{run.task}/{run.label}/s{run.seed}".encode())
+        for name in RUN_FILES:
+            if (run.folder / name).is_file():
+                digest.update(name.encode() + (run.folder / name).read_bytes())
+    return digest.hexdigest()
+
+
+def report(cfg: ReportConfig, unchanged_ok: bool = False) -> dict:
+    """The report of cfg.runs into cfg.out; with unchanged_ok, nothing is rewritten where cfg.out's report was
+    computed from the same runs, settings and code (`claims` re-runs each folder's report this way)."""
     root, out = Path(cfg.runs), Path(cfg.out)
     if not root.is_dir():
         raise ConfigError(f"--runs: no such folder {root}")
@@ -429,6 +449,12 @@ def report(cfg: ReportConfig) -> dict:
     if not runs:
         raise ConfigError(f"no finetune runs under {root} (a run folder holds metrics.jsonl and run_config.json or a "
                           "sweep's sweep_run.json)")
+    inputs = report_inputs(runs, cfg)
+    if unchanged_ok and not cfg.copy_runs and (out / "report.json").is_file() and (out / "report.md").is_file() \
+            and (out / INPUTS_FILE).is_file() and (out / INPUTS_FILE).read_text().strip() == inputs:
+        log.info("%s: report up to date (the same %d runs, settings and code)", out, len(runs))
+        return {"out": str(out), "tasks": sorted(json.loads((out / "report.json").read_text())), "runs": len(runs),
+                "markdown": (out / "report.md").read_text(), "unchanged": True}
     grouped = _group(runs)
     if cfg.copy_runs:
         check_copy_targets(runs, root, out)
@@ -443,4 +469,5 @@ def report(cfg: ReportConfig) -> dict:
         copy_run_files(runs, out)
     (out / "report.json").write_text(json.dumps(result, indent=2))
     (out / "report.md").write_text("\n".join(sections))
+    (out / INPUTS_FILE).write_text(inputs + "\n")
     return {"out": str(out), "tasks": sorted(result), "runs": len(runs), "markdown": "\n".join(sections)}
