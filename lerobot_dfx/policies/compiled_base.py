@@ -4,7 +4,7 @@ On a GPU the frozen base's calls are bound by kernel launches, not arithmetic: a
 ~150 small kernels per denoising step, and the paper-exact learner makes such calls at every gradient step.
 torch.compile's mode "reduce-overhead" captures each call shape as a CUDA graph and replays its kernels at once.
 On the CPU the traced U-Net (lerobot_dfx.policies.fast_sampling) stays the default: inductor's kernels made this
-U-Net slower there (74 against 42 ms at B = 128, one thread) and compiling costs ~35 s a run; compiled on the CPU,
+U-Net slower there (74 ms against 42 ms eager at B = 128, one thread) and compiling costs ~35 s a run; compiled on the CPU,
 it runs inductor's default mode.
 
 Batches are padded up to the next of `bucket(rows)`'s sizes (16, 32, 64, ... rows), so a run compiles (on CUDA,
