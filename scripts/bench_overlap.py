@@ -2,7 +2,7 @@
 Lift CPU config's loop on the pinned Lift base, side by side in one process, in turn.
 
     .venv/bin/python scripts/bench_overlap.py [--config configs/dsrl/lift_cpu.yaml] \
-        [--base docs/results/lift_compare/base] [--steps 3000] [--rounds 1] [--not-niced] [-- <more finetune flags>]
+        [--base docs/results/lift_compare/base] [--steps 3000] [--rounds 2] [--reversed] [-- <more finetune flags>]
 
 Each side is `lerobot-dfx finetune` of the config with the same seed for `--steps` env steps, learning from the
 100th replay row on (the config's learning_starts of 1,000 rows would leave 4,000 env steps without a learner:
@@ -24,10 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_runs import run_finetune  # noqa: E402
 
-from lerobot_dfx.rl import overlap  # noqa: E402
-
 SIDES = {"sequential": "false", "overlapped": "true"}
-NOT_NICED = "overlapped, envs not niced"  # --not-niced: a third side, the env workers left at the learner's priority
 
 
 def run_side(config: str, base: str, steps: int, overlapped: str, out: Path, extra: list[str]) -> dict:
@@ -38,8 +35,7 @@ def run_side(config: str, base: str, steps: int, overlapped: str, out: Path, ext
 
 
 def timed_side(side: str, args, out: Path) -> dict:
-    overlap.WORKER_NICENESS = 0 if side == NOT_NICED else 5
-    return run_side(args.config, args.base, args.steps, SIDES.get(side, "true"), out, args.extra)
+    return run_side(args.config, args.base, args.steps, SIDES[side], out, args.extra)
 
 
 def main():
@@ -47,19 +43,19 @@ def main():
     parser.add_argument("--config", default="configs/dsrl/lift_cpu.yaml")
     parser.add_argument("--base", default="docs/results/lift_compare/base")
     parser.add_argument("--steps", type=int, default=3000)
-    parser.add_argument("--rounds", type=int, default=1)
-    parser.add_argument("--not-niced", action="store_true", help=f"also time the side '{NOT_NICED}'")
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--reversed", action="store_true", help="start with the sides in reverse order")
     parser.add_argument("extra", nargs="*", help="more finetune flags (after --), given to both sides")
     args = parser.parse_args()
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            sides = [*SIDES, *([NOT_NICED] if args.not_niced else [])]
+            sides = list(SIDES)
             got = {side: timed_side(side, args, Path(tmp) / f"side{i}_round{r}")
-                   for i, side in enumerate(sides if r % 2 == 0 else reversed(sides))}
+                   for i, side in enumerate(sides if (r + args.reversed) % 2 == 0 else reversed(sides))}
             for side, t in got.items():
                 wait = t.get("time_collect_learner_wait_s", 0.0)
-                print(f"round {r} {side:>26}: loop {t['loop_s']:7.1f} s ({1000 * t['loop_s'] / args.steps:5.1f} s per "
+                print(f"round {r} {side:>10}: loop {t['loop_s']:7.1f} s ({1000 * t['loop_s'] / args.steps:5.1f} s per "
                       f"1k env steps), learner {t.get('time_learn_s', 0.0):6.1f} s, collection env "
                       f"{t.get('time_collect_env_s', 0.0):6.1f} s, waiting for the learner {wait:6.1f} s, "
                       f"{t['updates']} updates")

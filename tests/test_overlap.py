@@ -12,7 +12,7 @@ from conftest import SHORT_EPISODES, tiny_args
 
 from lerobot_dfx.cli import main
 from lerobot_dfx.errors import ConfigError
-from lerobot_dfx.rl.overlap import WORKER_NICENESS, BackgroundRound, check_overlap, nice_env_workers
+from lerobot_dfx.rl.overlap import BackgroundRound, check_overlap
 from lerobot_dfx.timing import RunTimer, charge, use_timer
 
 
@@ -65,27 +65,6 @@ def test_overlap_needs_one_process_and_one_thread_count():
         check_overlap(2, 1, 1)
     with pytest.raises(ConfigError, match="--learner_threads=2 must equal --torch_threads=1"):
         check_overlap(1, 2, 1)
-
-
-def test_the_collections_env_workers_are_niced_and_envs_in_this_process_are_left_alone():
-    import os
-
-    from lerobot_dfx.envs import make_vector_env
-
-    mine = os.getpriority(os.PRIO_PROCESS, 0)
-    in_process = make_vector_env("two_route", 2)
-    assert nice_env_workers(in_process) == []
-    in_process.close()
-    venv = make_vector_env("two_route", 2, use_async=True)
-    try:
-        before = [os.getpriority(os.PRIO_PROCESS, p.pid) for p in venv.processes]
-        assert nice_env_workers(venv) == [p.pid for p in venv.processes]
-        after = [os.getpriority(os.PRIO_PROCESS, p.pid) for p in venv.processes]
-        assert after == [min(19, b + WORKER_NICENESS) for b in before]
-        assert os.getpriority(os.PRIO_PROCESS, 0) == mine  # the learner's process keeps its priority
-        venv.step(venv.action_space.sample())  # the niced workers still step
-    finally:
-        venv.close()
 
 
 def test_overlap_with_other_learner_threads_stops_before_anything_is_written(tiny_base_dir, tmp_path, capsys):

@@ -18,11 +18,9 @@ Nothing else is shared while a round runs: it reads the buffer and the frozen ba
 env steps read neither the buffer nor the agent. A seed therefore repeats its curve; the curve differs from the
 sequential loop's, whose decisions see other actors.
 
-Scheduling. While a round runs, the learner's one thread and the fleet's env processes share the cores, and the
-kernel gives each runnable thread an equal share: beside 4 env processes on 2 cores the learner would get 0.4 of a
-core, and the round, the longer of the two on Lift, would finish late. The collection's env processes are
-therefore niced by WORKER_NICENESS (the learner then keeps ~0.9 of a core on 2 cores, the envs the rest, and
-all of both whenever the other waits); they only ever collect (the evaluation's envs are processes of their own).
+Scheduling is the kernel's: the learner's thread and the fleet's env processes share the cores. Lowering the env
+processes' priority (nice 5), so that the learner kept its core, was measured slower (scripts/bench_overlap.py,
+docs/benchmarks.md): the env steps are the loop's critical path, the round has slack.
 
 One process only (under torchrun a round's gradient all-reduces would race the collection's collectives), with
 learner_threads equal to torch_threads (torch's thread count belongs to the process). It pays where the envs step
@@ -31,15 +29,10 @@ in subprocesses (robosuite); the built-in task's envs step in the loop's own thr
 
 from __future__ import annotations
 
-import logging
-import os
 import threading
 from collections.abc import Callable
 
 from lerobot_dfx.errors import ConfigError
-
-log = logging.getLogger(__name__)
-WORKER_NICENESS = 5  # added to the collection's env processes: weight 335 each against the learner thread's 1024
 
 
 def check_overlap(world_size: int, learner_threads: int, torch_threads: int) -> None:
@@ -87,19 +80,3 @@ class BackgroundRound:
             raise error
         return True
 
-
-def nice_env_workers(venv, niceness: int | None = None) -> list[int]:
-    """Lower the priority of a vector env's worker processes (gymnasium's AsyncVectorEnv) by `niceness` (None:
-    WORKER_NICENESS); returns the pids niced (none for an env stepping in this process, or where the OS refuses)."""
-    niceness = WORKER_NICENESS if niceness is None else niceness
-    pids = [p.pid for p in getattr(venv, "processes", []) if p.pid is not None]
-    if not niceness or not hasattr(os, "setpriority"):
-        return []
-    niced = []
-    for pid in pids:
-        try:
-            os.setpriority(os.PRIO_PROCESS, pid, min(19, os.getpriority(os.PRIO_PROCESS, pid) + niceness))
-            niced.append(pid)
-        except OSError as err:  # e.g. a worker that already exited: it then steps nothing
-            log.warning("could not lower the priority of env worker %d (%s)", pid, err)
-    return niced

@@ -172,10 +172,6 @@ class Trainer:
             share_learner_(self.agent, self.ctx)
         self.collector = FleetCollector(self.venv, self.base, self.agent, cfg.exploration, seed=self.shard_seed,
                                         explorer=self.explorer, ctx=self.ctx, in_step=cfg.fleet_in_step)
-        if self.background is not None:  # the learner's thread keeps most of a core beside the fleet's envs
-            from lerobot_dfx.rl.overlap import nice_env_workers
-
-            nice_env_workers(self.venv)
         self.generator = torch.Generator().manual_seed(self.shard_seed + 1)
         # The run's named random streams, each checkpointed: the updates' (replay sampling) is theirs alone.
         self.streams = {"update": self.generator, **self.collector.streams()}
