@@ -15,8 +15,10 @@ What changes, with its bound:
 - **evaluations and checkpoints**: the loop first joins the round and runs the updates still owed, so every
   evaluation sees a learner that has learned from every row collected before it, as sequentially.
 Nothing else is shared while a round runs: it reads the buffer and the frozen base and writes the agent, while the
-env steps read neither the buffer nor the agent. A seed therefore repeats its curve; the curve differs from the
-sequential loop's, whose decisions see other actors.
+env steps read neither the buffer nor the agent. The base is shared read-only, with one caveat: a sampling call
+swaps the traced U-Net in for its duration (lerobot_internals.conditional_sample), so the loop's thread must not
+sample while a round runs; between decisions it only conditions observations (a chunk's end rows). A seed
+therefore repeats its curve; the curve differs from the sequential loop's, whose decisions see other actors.
 
 Scheduling is the kernel's: the learner's thread and the fleet's env processes share the cores. Lowering the env
 processes' priority (nice 5), so that the learner kept its core, was measured slower (scripts/bench_overlap.py,
