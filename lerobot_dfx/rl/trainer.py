@@ -299,13 +299,22 @@ class Trainer:
     def buffer_queued(self) -> None:
         """The rows that finished meanwhile into the buffer, in order, each step's owing its updates."""
         for rows in self.queued:
-            decisions = len(rows["reward"])
-            if (rows := self.nstep.add(rows)) is not None:
-                self.buffer.add(**rows)
-            waiting = self.loop.updates == 0 and self.buffer.sampleable() == 0
-            if self.learning(decisions, len(self.buffer), int(waiting)):
+            decisions = self.buffer_rows(rows)
+            if self.learning(decisions, len(self.buffer), int(self.no_sampleable_rows())):
                 self.owe(decisions)
         self.queued = []
+
+    def buffer_rows(self, rows: dict) -> int:
+        """One env step's finished decisions into the buffer (ResFiT: as n-step rows); returns how many."""
+        decisions = len(rows["reward"])
+        if (rows := self.nstep.add(rows)) is not None:
+            self.buffer.add(**rows)
+        return decisions
+
+    def no_sampleable_rows(self) -> bool:
+        """Before the first update: whether no row can be sampled yet (once learning has started every shard has
+        sampleable rows for good: no O(rows) count per env step after)."""
+        return self.loop.updates == 0 and self.buffer.sampleable() == 0
 
     def start_round(self) -> None:
         """The whole updates owed so far as one round in the background (the baseline's models learn here)."""
@@ -340,12 +349,8 @@ class Trainer:
         updates."""
         rows = self.collector.step()
         self.bar.update(self.cfg.n_envs * self.world)
-        decisions = 0 if rows is None else len(rows["reward"])
-        if rows is not None and (rows := self.nstep.add(rows)) is not None:
-            self.buffer.add(**rows)
-        # Once learning has started every shard has sampleable rows for good: no O(rows) count per env step after.
-        waiting = self.loop.updates == 0 and self.buffer.sampleable() == 0
-        counts = (decisions, len(self.buffer), int(waiting))
+        decisions = 0 if rows is None else self.buffer_rows(rows)
+        counts = (decisions, len(self.buffer), int(self.no_sampleable_rows()))
         if self.world > 1:
             totals = self.ctx.all_reduce_sum(torch.tensor(counts, dtype=torch.float64, device=self.ctx.device))
             counts = tuple(int(x) for x in totals)
