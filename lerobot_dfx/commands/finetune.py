@@ -253,11 +253,20 @@ class FinetuneConfig:
 
 
 def ensure_builtin_base(cfg: FinetuneConfig) -> None:
-    if cfg.base.path == BUILTIN_BASE and cfg.task == "two_route" and not Path(BUILTIN_BASE, "model.safetensors").is_file():
-        from lerobot_dfx.commands.pretrain import PretrainConfig, pretrain
+    """The built-in base, when it is the one asked for and missing: the package's copy (lerobot_dfx/bases), else
+    (an install without it) made by demos + pretraining with their defaults, as that copy was."""
+    if cfg.base.path != BUILTIN_BASE or cfg.task != "two_route" or Path(BUILTIN_BASE, "model.safetensors").is_file():
+        return
+    from lerobot_dfx.bases import install_shipped_base
 
-        log.info("built-in base missing: pretraining it into %s (cached for later runs)", BUILTIN_BASE)
-        pretrain(PretrainConfig(output_dir=BUILTIN_BASE, overwrite=True))
+    if install_shipped_base(BUILTIN_BASE):
+        log.info("built-in base missing: copied the package's into %s (`lerobot-dfx pretrain --overwrite=true` "
+                 "re-makes it from demos)", BUILTIN_BASE)
+        return
+    from lerobot_dfx.commands.pretrain import PretrainConfig, pretrain
+
+    log.info("built-in base missing: pretraining it into %s (cached for later runs)", BUILTIN_BASE)
+    pretrain(PretrainConfig(output_dir=BUILTIN_BASE, overwrite=True))
 
 
 def base_reference(path: str, revision: str | None) -> dict:
