@@ -3,27 +3,22 @@ finished finetune run; the tiny finetune arguments and the presets as exploratio
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import io
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 # The subprocess tests (torchrun's shards, the sweep's runs, lerobot-eval) each start a Python that imports torch and
-# LeRobot again. Where bytecode caching is off (PYTHONDONTWRITEBYTECODE=1, as in some sandboxes), each of them would
-# compile all those sources anew: ~10 s of CPU per process on 2 cores. As on a machine with caching on (CI), this
-# run's compiled modules are kept and reused, here in a folder of its own that is removed at the end.
-if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCACHEPREFIX"):
-    _PYCACHE = tempfile.mkdtemp(prefix="lerobot_dfx_tests_pycache_")
-    atexit.register(shutil.rmtree, _PYCACHE, ignore_errors=True)
-    os.environ["PYTHONPYCACHEPREFIX"] = sys.pycache_prefix = _PYCACHE
-    del os.environ["PYTHONDONTWRITEBYTECODE"]
+# LeRobot again. scripts/setup.sh compiles site-packages' bytecode, which every process reads; where writing bytecode
+# is off (PYTHONDONTWRITEBYTECODE=1, as in some sandboxes), the repo's own modules would be compiled anew in each of
+# them, so it is turned on for this run, as on a machine with caching on (CI): they go to the git-ignored
+# __pycache__ folders beside them. (A PYTHONPYCACHEPREFIX folder, tried before, makes Python ignore site-packages'
+# compiled files: each run compiled torch's and LeRobot's sources again, ~15 s of CPU per process that raced.)
+if os.environ.pop("PYTHONDONTWRITEBYTECODE", None):
     sys.dont_write_bytecode = False
 
 import torch  # noqa: E402
@@ -33,6 +28,29 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tests never reach a hub
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 torch.set_num_threads(1)
+
+# The longest tests (15-60 s each on 2 cores: whole runs, most of them in subprocesses) start first, so that the two
+# pytest-xdist workers do not end with one of them running a long test while the other has nothing left.
+RUN_FIRST = (
+    "test_the_best_policy_and_a_checkpoints_policy_run_in_lerobot_eval",
+    "test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones",
+    "test_lerobot_eval_matches_lerobot_dfx_eval",
+    "test_robosuite_warnings_only_with_verbose",
+    "test_lerobot_train_checkpoint_is_a_finetune_base",
+    "test_lerobot_eval_runs_a_finetuned_pusht_policy",
+    "test_a_dead_shard_stops_the_run_and_torchrun_restarts_resume_it",
+    "test_every_task_runs_through_finetune_and_eval",
+    "test_the_evaluation_size_does_not_change_what_is_learned",
+    "test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it",
+    "test_resfit_runs_every_preset_on_a_robosuite_task",
+    "test_a_finetune_streaming_to_an_unreachable_viewer_ends_and_saves_its_policy",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """RUN_FIRST's tests first, the rest in their usual order (a stable sort: every worker collects the same)."""
+    items.sort(key=lambda item: getattr(item, "originalname", item.name) not in RUN_FIRST)
+
 
 TINY_MODEL = dict(down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=8)
 
