@@ -3,11 +3,11 @@
 # Issue 27: the faster Lift learner against the exact one before it may become the Lift config, 3 paired seeds of
 # DF-ExpEnse each, the committed Lift CPU config on the pinned base with lift_compare's curve settings (100
 # episodes at each of 7 points, no held-out evaluation):
-# - exact: the config as it is (the TD target's a' through the base in every gradient step): lift_compare's
-#   dfexpense runs on today's code (the fast control loop steps the same states), so its seeds 0-2 should repeat
-#   those curves;
+# - exact: the config as it is (the TD target's a' through the base in every gradient step), run on this code too:
+#   lift_compare's dfexpense runs (3484b35) batch their evaluations' base calls otherwise (envs now decide
+#   together), so their episodes do not pair with these;
 # - capped: the kept a' (td_bootstrap refreshed, 22 rows remade in each collection call) with its age capped at 500
-#   learner updates (~1/7 of a run's 3,750): older rows of a batch go through the base (td_exact_frac);
+#   learner updates (~1/6 of a run's 3,252): older rows of a batch go through the base (td_exact_frac);
 # - capped_overlap: the same with the learner's rounds beside the env steps (--overlap_learning: a decision's actor
 #   one round behind).
 # ~20-32 min a run alone on 2 cores: 9 runs ~3-5 CPU-hours.
