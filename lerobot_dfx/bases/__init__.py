@@ -3,8 +3,8 @@
 `two_route/` is the built-in task's base exactly as `lerobot-dfx demos` + `lerobot-dfx pretrain` make it with their
 defaults (200 expert demos, 3,000 BC steps; `pretrain_summary.json` has its config and loss curve, `README.md` its
 measured success). The finetune command copies it into `config_types.BUILTIN_BASE` when that folder is missing,
-where `lerobot-dfx pretrain` writes a re-made one (`--overwrite=true`). SHA256SUMS lists the files' hashes: a copy
-is checked against it, so a damaged install fails here, naming the file, instead of finetuning a broken base.
+where `lerobot-dfx pretrain` writes a re-made one (`--overwrite=true`). SHA256SUMS lists the files' hashes, checked
+before anything is copied, so a damaged install fails here, naming the file, instead of finetuning a broken base.
 Re-made on a CPU with other vector units, a base is not bit-identical (rounding), only as good:
 tests/test_shipped_base.py checks both its config and, in a slow test, its success against a re-made one.
 """
@@ -49,7 +49,8 @@ def check_sums(folder: Path) -> None:
 
 
 def install_shipped_base(dest: str | Path, name: str = "two_route") -> bool:
-    """Copy the shipped base `name` into dest (checked against its SHA256SUMS); False where it is not shipped."""
+    """Copy the shipped base `name` into dest, its files checked against SHA256SUMS first; False where it is not
+    shipped."""
     src = shipped_base(name)
     if not (src / SUMS).is_file():
         return False
