@@ -12,7 +12,6 @@ tests/test_shipped_base.py checks both its config and, in a slow test, its succe
 from __future__ import annotations
 
 import hashlib
-import shutil
 from pathlib import Path
 
 from lerobot_dfx.errors import DfxError
@@ -29,34 +28,34 @@ def shipped_base(name: str = "two_route") -> Path:
     return SHIPPED / name
 
 
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def recorded_sums(folder: Path) -> dict[str, str]:
     """{file name: sha256} from the folder's SHA256SUMS (`sha256sum` format)."""
     lines = (folder / SUMS).read_text().splitlines()
     return {name.lstrip("*"): digest for digest, name in (line.split(maxsplit=1) for line in lines if line.strip())}
 
 
-def check_sums(folder: Path) -> None:
-    """Every file SHA256SUMS names is there with its recorded hash."""
+def check_sums(folder: Path) -> dict[str, bytes]:
+    """Every file SHA256SUMS names, read once and checked against its recorded hash: {file name: its bytes}."""
+    files = {}
     for name, digest in recorded_sums(folder).items():
         path = folder / name
-        if not path.is_file() or sha256(path) != digest:
-            raise ShippedBaseError(f"{path}: {'missing' if not path.is_file() else 'sha256 differs from ' + SUMS}; "
+        data = path.read_bytes() if path.is_file() else None
+        if data is None or hashlib.sha256(data).hexdigest() != digest:
+            raise ShippedBaseError(f"{path}: {'missing' if data is None else 'sha256 differs from ' + SUMS}; "
                                    f"reinstall lerobot-dfx, or make the base with `lerobot-dfx pretrain`")
+        files[name] = data
+    return files
 
 
 def install_shipped_base(dest: str | Path, name: str = "two_route") -> bool:
-    """Copy the shipped base `name` into dest, its files checked against SHA256SUMS first; False where it is not
-    shipped."""
+    """Copy the shipped base `name` into dest, all its files checked against SHA256SUMS before any is written;
+    False where it is not shipped."""
     src = shipped_base(name)
     if not (src / SUMS).is_file():
         return False
-    check_sums(src)
+    files = check_sums(src)
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    for file in recorded_sums(src):
-        shutil.copyfile(src / file, dest / file)
+    for file, data in files.items():
+        (dest / file).write_bytes(data)
     return True
