@@ -196,6 +196,128 @@ def test_batches_mix_online_and_demo_rows_by_the_offline_fraction():
     assert batch["obs"].shape == (20, 1) and int((batch["obs"] < 0).sum()) == 5
 
 
+# ---- base_chunks='stored': a_base(s) and a_base(s') made once per row, no base call in an update -----------------
+class RecordingRefresher:
+    """A NextChunkRefresher that also records what it was asked for: (rows, s', w') of each request."""
+
+    def __new__(cls, *args, **kwargs):
+        from lerobot_dfx.agents.bootstrap import NextChunkRefresher
+
+        class Recording(NextChunkRefresher):
+            def requests(self):
+                out = super().requests()
+                if out is not None:
+                    self.log.append((self._pending.clone(), *out))
+                return out
+
+        made = Recording(*args, **kwargs)
+        made.log = []
+        return made
+
+
+def stored_collection(base, agent, preset: str, steps: int = 40, seed: int = 0):
+    """A 3-agent fleet collecting `steps` env steps for `agent` into a buffer laid out as the trainer lays it out."""
+    from lerobot_dfx.envs import make_vector_env
+    from lerobot_dfx.exploration.config import make_exploration
+    from lerobot_dfx.rl.buffer import ReplayBuffer
+
+    dims = agent_dims(base)
+    venv = make_vector_env("two_route", 3, max_episode_steps=10)
+    collector = FleetCollector(venv, base, agent, make_exploration(preset), seed=seed)
+    buffer = ReplayBuffer(500, dims["obs_dim"], dims["noise_shape"][0] * dims["noise_shape"][1], dims["chunk_dim"],
+                          distill_pairs=agent.row_pairs(collector.spec.m), next_chunks=agent.refresh_rows > 0)
+    if agent.refresh_rows:
+        collector.refresher = RecordingRefresher(agent, buffer, agent.refresh_rows, torch.Generator().manual_seed(7))
+    collector.reset()
+    executed = []
+    for _ in range(steps):
+        rows = collector.step()
+        if rows is not None:
+            buffer.add(**rows)
+            executed.append(rows["chunk"])
+    venv.close()
+    return collector, buffer, torch.cat(executed)
+
+
+def test_stored_base_chunks_execute_the_same_chunks_and_keep_exact_base_samples(tiny_base):
+    """The collection is the same with the base chunks stored (the same executed chunks from the same seed); each
+    row keeps a_base(s) = pi_dp(s, w) for its own w ~ N(0, I), and gets a_base(s') = pi_dp(s', w') once, at a later
+    decision's base call, from its own next observation (a time limit's final one included)."""
+    fresh, stored = tiny_agent(tiny_base), tiny_agent(tiny_base, base_chunks="stored", refresh_rows=4)
+    stored.load_state_dict(fresh.state_dict())
+    _, _, executed_fresh = stored_collection(tiny_base, fresh, "dfexpense")
+    collector, buffer, executed = stored_collection(tiny_base, stored, "dfexpense")
+    torch.testing.assert_close(executed, executed_fresh, rtol=0, atol=1e-5)  # the base's batches differ: rounding
+    n = len(buffer)
+    d = buffer.data
+    torch.testing.assert_close(d["distill_chunk"][:n, 0], tiny_base.sample_conditioned(
+        d["obs"][:n], d["distill_noise"][:n, 0].reshape(n, *tiny_base.noise_shape)).flatten(1), atol=1e-5, rtol=0)
+    made = torch.cat([rows for rows, _, _ in collector.refresher.log])
+    assert len(made) == len(set(made.tolist()))  # every row's a_base(s') is made once, never remade
+    for rows, s_next, w in collector.refresher.log:
+        assert torch.equal(s_next, d["next_obs"][rows])
+        torch.testing.assert_close(d["next_chunk"][rows], tiny_base.sample_conditioned(s_next, w).flatten(1),
+                                   atol=1e-5, rtol=0)
+    assert bool(d["truncated"][:n].any()) and set(made.tolist()) >= set(
+        (~d["terminal"][: n - 3]).nonzero().squeeze(-1).tolist())  # all but the last decision's rows have theirs
+
+
+def test_the_stored_base_chunks_do_not_depend_on_the_exploration_method(tiny_base):
+    """One learner for every method: a row's a_base(s) noise comes from a stream of its own, not the candidates' (a
+    vanilla fleet draws 1 candidate per decision, DF-ExpEnse 3), so the same seed gives every method the same w."""
+    collected = {}
+    for preset in ("vanilla", "dfexpense"):
+        agent = tiny_agent(tiny_base, base_chunks="stored")
+        _, buffer, _ = stored_collection(tiny_base, agent, preset, steps=12)
+        collected[preset] = buffer.data["distill_noise"][: len(buffer)]
+    rows = min(len(v) for v in collected.values())
+    assert rows >= 6 and torch.equal(collected["vanilla"][:rows], collected["dfexpense"][:rows])
+
+
+def test_an_update_on_stored_base_chunks_makes_no_base_call_and_reads_the_rows(tiny_base):
+    from test_dsrl import NoBase
+
+    agent = tiny_agent(tiny_base, base_chunks="stored", critic_warmup_steps=0, actor_delay=1)
+    _, buffer, _ = stored_collection(tiny_base, agent, "dfexpense")
+    batch = buffer.sample(8, torch.Generator().manual_seed(0))
+    stats = agent.update(batch, NoBase(tiny_base), torch.Generator().manual_seed(1))
+    assert np.isfinite(stats["q_action_loss"]) and "actor_loss" in stats
+    a_next, a_base = agent.base_chunks(batch, NoBase(tiny_base))
+    assert torch.equal(a_next, batch["next_chunk"]) and torch.equal(a_base, batch["distill_chunk"][:, 0])
+
+
+def test_nstep_rows_keep_their_own_decisions_stored_fields():
+    acc = NStepAccumulator(2, GAMMA, n_agents=1)
+    out = [acc.add({"obs": torch.tensor([[float(i)]]), "noise": torch.zeros(1, 1), "chunk": torch.zeros(1, 1),
+                    "executed": torch.tensor([4]), "reward": torch.tensor([1.0]), "next_obs": torch.tensor([[i + 1.0]]),
+                    "terminal": torch.tensor([False]), "truncated": torch.tensor([i == 2]),
+                    "nsteps": torch.tensor([1]), "agent": torch.tensor([0]),
+                    "distill_chunk": torch.full((1, 1, 2), float(i))}) for i in range(3)]
+    rows = {k: torch.cat([o[k] for o in out if o is not None]) for k in out[1]}
+    assert rows["obs"].flatten().tolist() == [0.0, 1.0, 2.0] and rows["nsteps"].tolist() == [2, 2, 1]
+    assert rows["distill_chunk"][:, 0, 0].tolist() == [0.0, 1.0, 2.0]  # a_base(s) of the row's own decision
+
+
+def test_demo_rows_get_their_own_base_chunks_once_when_they_are_stored(demo_dataset, tiny_base):
+    from lerobot_dfx.datasets.lerobot_dataset import load_dataset
+    from lerobot_dfx.rl.buffer import NOT_NEEDED
+    from lerobot_dfx.rl.offline import demo_replay
+    from lerobot_dfx.rl.trainer import sample_batch
+
+    dataset = load_dataset("local/test", str(demo_dataset))
+    replay = demo_replay(dataset, tiny_base, n_step=3, gamma=GAMMA, base_chunks=True,
+                         generator=torch.Generator().manual_seed(0))
+    d, n = replay.data, len(replay)
+    assert replay.sampleable() == n and int((d["next_chunk_made"] == NOT_NEEDED).sum()) == int(d["terminal"].sum())
+    torch.testing.assert_close(d["distill_chunk"][:, 0], tiny_base.sample_conditioned(
+        d["obs"], d["distill_noise"][:, 0].reshape(n, *tiny_base.noise_shape)).flatten(1), atol=1e-5, rtol=0)
+    assert d["next_chunk"][~d["terminal"]].abs().sum() > 0
+    agent = tiny_agent(tiny_base, base_chunks="stored")
+    _, online, _ = stored_collection(tiny_base, agent, "vanilla", steps=24)
+    batch = sample_batch(online, replay, agent.cfg, torch.Generator().manual_seed(0))  # both halves: the same fields
+    assert batch["next_chunk"].shape == (8, agent.chunk_dim) and batch["distill_chunk"].shape == (8, 1, agent.chunk_dim)
+
+
 def resfit_args(base_dir, demos, out, preset, task="two_route", steps=96, extra=()):
     return [
         "finetune", "--algorithm.type=resfit", f"--base.path={base_dir}", f"--task={task}", f"--preset={preset}",
@@ -222,6 +344,21 @@ def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, 
     config = json.loads((out / "run_config.json").read_text())
     assert config["offline_rows"] > 0
     assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
+
+
+def test_resfit_with_stored_base_chunks_runs_end_to_end(tiny_base_dir, demo_dataset, tmp_path):
+    """The trainer's wiring of base_chunks='stored': online rows with their a_base(s) and a later a_base(s'), demo
+    rows with theirs, n-step windows carrying them, checkpoints of them."""
+    from lerobot_dfx.cli import main
+
+    out = tmp_path / "run"
+    extra = ("--algorithm.base_chunks=stored", "--algorithm.n_step=2", "--checkpoint_every=48")
+    assert main(resfit_args(tiny_base_dir, demo_dataset, out, "dfexpense", extra=extra)) == 0
+    assert json.loads((out / "summary.json").read_text())["updates"] > 0
+    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    assert np.isfinite(last["q_action_loss"]) and "residual_abs" in last  # the actor learned too
+    assert "time_learn_base_s" not in last and last["time_collect_base_s"] > 0  # no base call in the learner
+    assert "next_chunk_age" not in last  # ResFiT's a_base(s') never lag the learner
 
 
 def test_resfit_without_demos_for_another_task_is_a_clear_error(tiny_base_dir, tmp_path):

@@ -7,7 +7,10 @@
 # 50k rows; the reference's reuse of each stored row (4 updates per transition: 16 per fleet round of 4 rows) rather
 # than its 4 updates per env step (64 per round), which 2 cores cannot afford: the residual then moves ~4x slower per
 # env step than the reference's. Widths and learning rates are the CPU ones of configs/resfit/builtin.yaml (the
-# reference's actor lr 1e-6..5e-6 is tuned for ~1M-step runs). Not run yet (configs/experiments/lift_resfit.yaml).
+# reference's actor lr 1e-6..5e-6 is tuned for ~1M-step runs). The base chunks are stored per replay row (one
+# w ~ N(0, I) each for s and s', as the reference stores the base's action with the observation): drawing them in
+# every update (base_chunks: fresh) sends 512 rows through the base 16 times a round, ~12x the learner's time here
+# (scripts/bench_resfit_learner.py, docs/benchmarks.md), ~3 h of a run on 2 cores.
 base:
   path: docs/results/lift_compare/base
 task: robomimic_lift
@@ -51,3 +54,5 @@ algorithm:
   critic_warmup_steps: 300
   actor_delay: 4  # the reference: one actor update per 4 critic updates
   offline_fraction: 0.5
+  base_chunks: stored
+  refresh_rows: 8  # a_base(s') made per collection base call: twice the rows a decision of the 4 agents adds

@@ -10,6 +10,9 @@ the oldest. With the actor's current w' drawn at every refresh, a row's a' is a 
 policy as it was up to (rows in the buffer / refresh_rows) decisions ago: an approximation of the exact target
 (the actor of now) that trades staleness for the base call. Terminal rows never bootstrap and are never refreshed.
 
+ResFiT's base_chunks='stored' uses the same rows for its a_base(s') = pi_dp(s', w'), w' ~ N(0, I): that draw does
+not depend on the learner, so it is made once per row (rows without one only) and is exact for the row's life.
+
 That lag grows with the buffer, not with the learning: with 1M rows a row's a' can be thousands of updates old.
 `refresh_max_age` caps it in updates, whatever the buffer holds: each row also keeps the learner's update count
 when its a' was made (the refresher's `clock`), and in a gradient step the rows whose a' is older than the cap draw
@@ -45,15 +48,16 @@ class NextChunkRefresher:
 
     @torch.no_grad()
     def requests(self) -> tuple[Tensor, Tensor] | None:
-        """(s' [R, C], w' [R, H, A]) of the rows to refresh, w' ~ pi_theta(s') drawn now; None if none is due."""
-        idx = self.buffer.stale_rows(self.rows)
+        """(s' [R, C], w' [R, H, A]) of the rows to refresh, w' drawn now (DSRL-NA: ~ pi_theta(s'); ResFiT: ~ N(0, I),
+        rows without an a' only); None if none is due."""
+        idx = self.buffer.stale_rows(self.rows, missing_only=not self.agent.bootstrap_goes_stale)
         if len(idx) == 0:
             return None
         if self.count is None:
             self.count = self._refreshes_so_far()
         self._pending = idx
         s_next = self.buffer.data["next_obs"][idx]
-        return s_next, self.agent.sample_noise(s_next, 1, generator=self.generator)[:, 0]
+        return s_next, self.agent.bootstrap_noise(s_next, generator=self.generator)
 
     def store(self, chunks: Tensor) -> None:
         """The base's chunks [R, n_act, A] of the last requests, as those rows' a'."""

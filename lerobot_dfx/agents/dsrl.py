@@ -313,6 +313,17 @@ class DSRLNAAgent(nn.Module):
         """M candidate noises per agent [n, M, H, A]: p BC-SR noises N(0, I) then M - p actor samples."""
         return propose_noises(self.sample_noise(s, spec.m - spec.p, generator=generator), spec, generator=generator)
 
+    def candidate_chunks(self, s: Tensor, spec: CandidateSpec, base_chunks: Tensor,
+                         generator: torch.Generator | None = None) -> Tensor:
+        """The executed candidates: the base's chunks of the candidate noises themselves (DSRL steers the noise)."""
+        return base_chunks
+
+    bootstrap_goes_stale = True  # a kept a' was drawn with an older actor: the refresher remakes the oldest
+
+    def bootstrap_noise(self, s_next: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """w' ~ pi_theta(s') [R, H, A] for the rows' kept a' (td_bootstrap='refreshed')."""
+        return self.sample_noise(s_next, 1, generator=generator)[:, 0]
+
     @torch.no_grad()
     def propose_candidates(self, s: Tensor, spec: CandidateSpec, base, generator: torch.Generator | None = None):
         """The candidate noises, all through the base in one batched call. Returns noises [n, M, H, A] and chunks

@@ -37,6 +37,8 @@ from lerobot_dfx.validation import (
     recheck,
 )
 
+BASE_CHUNKS = ("fresh", "stored")
+
 
 @AlgorithmConfig.register_subclass("resfit")
 @dataclass
@@ -83,6 +85,14 @@ class ResFiTConfig(AlgorithmConfig):
     actor_delay: int = 2
     # Fraction of each batch drawn from the demo dataset (reference: 0.5); 0: online only.
     offline_fraction: float = 0.5
+    # Where an update's base chunks come from: 'fresh' (a_base at s and s' drawn through the base in every update,
+    # w ~ N(0, I) each time) or 'stored' (one w ~ N(0, I) per replay row and state, drawn once: a_base(s) with the
+    # row's decision, a_base(s') in a later collection base call, the demo rows' when they are loaded; no base call
+    # in an update, as the reference, whose rows store the base's action with the observation).
+    base_chunks: str = "fresh"
+    # base_chunks='stored': rows whose a_base(s') a collection base call makes at most (rows without one only: an
+    # N(0, I) draw never goes stale). At least the rows a decision of the fleet adds (n_envs), or rows wait longer.
+    refresh_rows: int = 8
 
     def __post_init__(self):
         at_least(self, "hidden", 1)
@@ -99,6 +109,8 @@ class ResFiTConfig(AlgorithmConfig):
         at_least(self, "critic_warmup_steps", 0)
         at_least(self, "actor_delay", 1)
         in_range(self, "offline_fraction", 0, 1, high_open=True)
+        one_of(self, "base_chunks", BASE_CHUNKS)
+        at_least(self, "refresh_rows", 1)
 
     def validate(self) -> list[str]:
         """Problems of a config changed after it was made ([] for one that parsed: __post_init__ checked it)."""
@@ -158,21 +170,53 @@ class ResFiTAgent(nn.Module):
         return (a_base + residual).clamp(-1.0, 1.0)
 
     @torch.no_grad()
-    def propose_candidates(self, s: Tensor, spec: CandidateSpec, base, generator: torch.Generator | None = None):
-        """M candidates per agent: every a_base from w ~ N(0, I); the p BC-SR ones (first) executed as the base's
-        own sample, the M - p others with the residual and exploration noise. Returns noises [n, M, H, A] and
-        chunks [n, M, n_act, A]."""
-        n = s.shape[0]
-        noises = randn((n, spec.m, *self.noise_shape), generator, s.device)
-        base_chunks = base.sample_conditioned(s, noises)  # [n, M, n_act, A]
+    def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:
+        """M base noises per agent, all w ~ N(0, I): [n, M, H, A]."""
+        return randn((s.shape[0], spec.m, *self.noise_shape), generator, s.device)
+
+    @torch.no_grad()
+    def candidate_chunks(self, s: Tensor, spec: CandidateSpec, base_chunks: Tensor,
+                         generator: torch.Generator | None = None) -> Tensor:
+        """The executed candidates from the base's chunks [n, M, n_act, A] of the candidate noises: the p BC-SR ones
+        (first) as the base's own sample, the M - p others with the residual and exploration noise."""
+        n, k = s.shape[0], spec.m - spec.p
         chunks = base_chunks.clone()
-        k = spec.m - spec.p
         if k:
             a_base = base_chunks[:, spec.p :].reshape(n * k, -1)
             s_rep = s.unsqueeze(1).expand(-1, k, -1).reshape(n * k, -1)
             executed = self.residual_chunk(s_rep, a_base, self.cfg.exploration_std, generator)
             chunks[:, spec.p :] = executed.reshape(n, k, *base_chunks.shape[2:])
-        return noises, chunks
+        return chunks
+
+    @torch.no_grad()
+    def propose_candidates(self, s: Tensor, spec: CandidateSpec, base, generator: torch.Generator | None = None):
+        """M candidates per agent, every a_base from w ~ N(0, I) in one base call (`candidate_chunks`). Returns
+        noises [n, M, H, A] and chunks [n, M, n_act, A]."""
+        noises = self.candidate_noises(s, spec, generator)
+        return noises, self.candidate_chunks(s, spec, base.sample_conditioned(s, noises), generator)
+
+    # ---- what the collector stores per row (base_chunks='stored') ----------------------------------------------
+    @property
+    def pairs_per_row(self) -> int:
+        """(w ~ N(0, I), a_base(s) = pi_dp(s, w)) pairs the collection's base call makes per deciding row: one when
+        the base chunks are stored (the collector's `distill_*` fields, drawn from a stream of their own)."""
+        return 1 if self.cfg.base_chunks == "stored" else 0
+
+    keeps_candidate_pairs = False  # a row's a_base(s) is never one of its decision's (selected) candidates
+
+    def row_pairs(self, candidates: int) -> int:
+        return self.pairs_per_row
+
+    @property
+    def refresh_rows(self) -> int:
+        """Rows whose a_base(s') the collection's base call makes (0: every update draws it through the base)."""
+        return self.cfg.refresh_rows if self.cfg.base_chunks == "stored" else 0
+
+    bootstrap_goes_stale = False  # a_base(s') does not depend on the learner: made once per row, never remade
+
+    def bootstrap_noise(self, s_next: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """w' ~ N(0, I) [R, H, A] for the rows' a_base(s') (`lerobot_dfx.agents.bootstrap`)."""
+        return randn((s_next.shape[0], *self.noise_shape), generator, s_next.device)
 
     @torch.no_grad()
     def policy_chunk(self, s: Tensor, base, generator: torch.Generator | None = None,
@@ -198,17 +242,22 @@ class ResFiTAgent(nn.Module):
         pair = randperm(q_next.shape[-1], generator, q_next.device)[:2]
         return reward + discount * q_next[:, pair].amin(-1)
 
+    def base_chunks(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None):
+        """(a_base(s'), a_base(s)) [B, n_act*A] of a batch: the rows' stored ones (base_chunks='stored'), else both
+        drawn now through the base in one batched call."""
+        if self.cfg.base_chunks == "stored":
+            return batch["next_chunk"], batch["distill_chunk"][:, 0]
+        s, b = batch["obs"], batch["obs"].shape[0]
+        with torch.no_grad():
+            noise = randn((2 * b, *self.noise_shape), generator, s.device)
+            base_chunks = base.sample_conditioned(torch.cat([batch["next_obs"], s]), noise).flatten(1)
+        return base_chunks[:b], base_chunks[b:]
+
     def update(self, batch: dict[str, Tensor], base, generator: torch.Generator | None = None) -> dict[str, float]:
         cfg = self.cfg
         s, a, reward, s_next = batch["obs"], batch["chunk"], batch["reward"], batch["next_obs"]
         discount = cfg.gamma ** batch["nsteps"].float() * (1.0 - batch["terminal"].float())
-        b = s.shape[0]
-        # The base's chunks at s' (TD target) and at s (actor) in one batched call.
-        with torch.no_grad():
-            noise = randn((2 * b, *self.noise_shape), generator, s.device)
-            base_chunks = base.sample_conditioned(torch.cat([s_next, s]), noise).flatten(1)
-            a_base_next, a_base = base_chunks[:b], base_chunks[b:]
-
+        a_base_next, a_base = self.base_chunks(batch, base, generator)
         y = self.td_target(reward, s_next, a_base_next, discount, generator)
         q = self.action_values(s, a)
         critic_loss = (q - y.unsqueeze(-1)).pow(2).mean(0).sum()

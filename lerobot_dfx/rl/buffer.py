@@ -108,11 +108,12 @@ class ReplayBuffer:
             idx = ready[randint(len(ready), (batch_size,), generator, self.device)]
         return {k: v[idx] for k, v in self.data.items()}
 
-    def stale_rows(self, count: int) -> Tensor:
-        """Up to `count` rows whose a' should be made next: those without one first, then the oldest (next_chunks)."""
+    def stale_rows(self, count: int, missing_only: bool = False) -> Tensor:
+        """Up to `count` rows whose a' should be made next: those without one first, then (unless `missing_only`)
+        the oldest (next_chunks)."""
         made = self.data["next_chunk_made"][: self.size]
         idx = torch.topk(made, min(count, self.size), largest=False).indices  # NOT_NEEDED sorts last
-        return idx[made[idx] != NOT_NEEDED]
+        return idx[made[idx] == MISSING] if missing_only else idx[made[idx] != NOT_NEEDED]
 
     def set_next_chunks(self, idx: Tensor, chunks: Tensor, made: int, updates: int = 0) -> None:
         """a' of rows idx [R] (chunks [R, chunk_dim]), made at refresh count `made` and (next_chunk_updates) after

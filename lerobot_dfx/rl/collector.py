@@ -174,13 +174,15 @@ class FleetCollector:
     def _propose(self, s: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor] | None]:
         """[n, M, H, A] noises and [n, M, n_act, A] chunks, the base called once over n x M (the agent knows how
         its candidates are made: DSRL steers the noise, ResFiT adds a residual to the base's chunk); for an agent
-        whose rows carry distillation pairs, the deciding rows' pairs too, and the refresher's rows (TD bootstrap
-        chunks of replay rows, lerobot_dfx.agents.bootstrap), all in the same base call."""
+        whose rows carry base chunks (DSRL-NA's distillation pairs, ResFiT's a_base(s)), the deciding rows' too, and
+        the refresher's rows (TD bootstrap chunks of replay rows, lerobot_dfx.agents.bootstrap), all in the same
+        base call."""
         if not self.pairs_per_row and self.refresher is None:
             return (*self.agent.propose_candidates(s, self.spec, self.base, generator=self.generator), None)
         noises = self.agent.candidate_noises(s, self.spec, generator=self.generator)
-        return noises, *collection_call(self.base, s, noises, pos, self.pairs_per_row, self.pair_generator,
-                                            self.refresher)
+        base_chunks, pairs = collection_call(self.base, s, noises, pos, self.pairs_per_row, self.pair_generator,
+                                             self.refresher)
+        return noises, self.agent.candidate_chunks(s, self.spec, base_chunks, self.generator), pairs
 
     def _row_pairs(self, noises: Tensor, chunks: Tensor, made: dict[str, Tensor] | None) -> dict[str, Tensor]:
         """The deciding rows' distillation pairs: their candidates (w, pi_dp(s, w)) when the agent keeps them

@@ -18,8 +18,6 @@ from collections import deque
 import torch
 from torch import Tensor
 
-PASSTHROUGH = ("obs", "noise", "chunk", "executed")
-
 
 class NStepAccumulator:
     def __init__(self, n: int, gamma: float, n_agents: int):
@@ -40,9 +38,9 @@ class NStepAccumulator:
                 p["reward"] = p["reward"] + self.gamma ** p["nsteps"] * row["reward"]
                 p["nsteps"] = p["nsteps"] + 1
                 p["next_obs"], p["terminal"], p["truncated"] = row["next_obs"], row["terminal"], row["truncated"]
-            queue.append({**{k: row[k] for k in PASSTHROUGH}, "reward": row["reward"].clone(),
-                          "nsteps": torch.ones_like(row["nsteps"]), "next_obs": row["next_obs"], "terminal": row["terminal"],
-                          "truncated": row["truncated"], "agent": row["agent"]})
+            # The decision's own fields (obs, noise, chunk, executed and any the agent stores with its row, e.g. base
+            # chunks at s) pass through; the window's are extended as later decisions come.
+            queue.append({**row, "reward": row["reward"].clone(), "nsteps": torch.ones_like(row["nsteps"])})
             while queue and queue[0]["nsteps"] >= self.n:
                 done_rows.append(queue.popleft())
             if bool(row["terminal"]) or bool(row["truncated"]):  # the episode ended: cut every window here

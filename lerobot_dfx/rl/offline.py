@@ -14,6 +14,7 @@ from __future__ import annotations
 import torch
 
 from lerobot_dfx.datasets.lerobot_dataset import ACTION, ChunkWindows
+from lerobot_dfx.devices import randn
 from lerobot_dfx.errors import DatasetError
 from lerobot_dfx.rl.buffer import ReplayBuffer
 from lerobot_dfx.rl.nstep import NStepAccumulator
@@ -62,14 +63,37 @@ def demo_decision_rows(dataset, base, batch: int = 2048) -> dict[str, torch.Tens
     return rows
 
 
-def demo_replay(dataset, base, n_step: int, gamma: float) -> ReplayBuffer:
-    """The demo dataset as a replay buffer of n-step decision rows."""
+def demo_replay(dataset, base, n_step: int, gamma: float, base_chunks: bool = False,
+                generator: torch.Generator | None = None) -> ReplayBuffer:
+    """The demo dataset as a replay buffer of n-step decision rows; with `base_chunks` (ResFiT's
+    base_chunks='stored') each row also keeps a_base(s) and a_base(s') for its own w ~ N(0, I) draws, made here once
+    (`with_base_chunks`), so that both halves of a mixed batch carry the same fields."""
     rows = demo_decision_rows(dataset, base)
     rows = NStepAccumulator(n_step, gamma, n_agents=1).add(rows)
     if rows is None:
         raise DatasetError(f"demo dataset {dataset.root} gives no transitions")
     rows.pop("agent")
+    if base_chunks:
+        rows = with_base_chunks(rows, base, generator)
     buffer = ReplayBuffer(len(rows["reward"]), rows["obs"].shape[1], rows["noise"].shape[1], rows["chunk"].shape[1],
-                          device=base.device)  # mixed into the online batches on the learner's device
+                          device=base.device, distill_pairs=1 if base_chunks else 0,
+                          next_chunks=base_chunks)  # mixed into the online batches on the learner's device
     buffer.add(**rows)
+    if base_chunks:
+        bootstraps = (~buffer.data["terminal"]).nonzero().squeeze(-1)  # a terminal row never bootstraps
+        buffer.set_next_chunks(bootstraps, rows["next_chunk"].to(buffer.device)[bootstraps], made=0)
     return buffer
+
+
+@torch.no_grad()
+def with_base_chunks(rows: dict[str, torch.Tensor], base, generator: torch.Generator | None = None,
+                     batch: int = 512) -> dict[str, torch.Tensor]:
+    """The rows with a_base(s) = pi_dp(s, w) as one distillation pair (`distill_noise` w, `distill_chunk`) and
+    a_base(s') = pi_dp(s', w') (`next_chunk`), w and w' ~ N(0, I) drawn from `generator`, through the base in
+    batches of `batch` rows."""
+    n, chunk_dim = len(rows["reward"]), base.n_action_steps * base.action_dim
+    w = randn((n, 2, *base.noise_shape), generator, base.device)  # [n, (s, s'), H, A]
+    conds = torch.stack([rows["obs"], rows["next_obs"]], 1).to(base.device)  # [n, 2, C]
+    chunks = torch.cat([base.sample_conditioned(conds[i : i + batch].flatten(0, 1), w[i : i + batch].flatten(0, 1))
+                        for i in range(0, n, batch)]).reshape(n, 2, chunk_dim)
+    return {**rows, "distill_noise": w[:, :1].flatten(2), "distill_chunk": chunks[:, :1], "next_chunk": chunks[:, 1]}

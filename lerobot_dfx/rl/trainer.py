@@ -87,7 +87,11 @@ def load_demo_replay(cfg, base):
 
     dataset = load_dataset(cfg.demos.repo_id, cfg.demos.root)
     check_dataset_fits_base(dataset, base, "demo dataset (--demos.root)")
-    replay = demo_replay(dataset, base, cfg.algorithm.n_step, cfg.algorithm.gamma)
+    # ResFiT's base_chunks='stored': the demo rows' own a_base(s), a_base(s') drawn once, from a stream of their own.
+    stored = getattr(cfg.algorithm, "base_chunks", "fresh") == "stored"
+    generator = torch.Generator().manual_seed(stream_seed(cfg.seed, "demo_base_chunks"))
+    replay = demo_replay(dataset, base, cfg.algorithm.n_step, cfg.algorithm.gamma, base_chunks=stored,
+                         generator=generator)
     log.info("offline demo rows: %d (%s)", len(replay), cfg.demos.root)
     return replay
 
@@ -447,7 +451,8 @@ class Trainer:
         row = {"env_steps": steps, "wall_s": round(wall, 1), **headline, "eval_episodes": cfg.eval_episodes, **per_mode,
                **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates,
                **self.timer.snapshot(wall)}
-        if self.collector.refresher is not None:  # how far the TD target's a' lag the actor, in refreshes
+        if self.collector.refresher is not None and self.agent.bootstrap_goes_stale:  # how far the TD target's a'
+            # lag the actor, in refreshes (ResFiT's stored a_base(s') do not depend on the learner: no lag)
             row["next_chunk_age"] = self.collector.refresher.mean_age()
             if self.buffer.next_chunk_updates:  # and in learner updates (refresh_max_age caps what the TD target uses)
                 row["next_chunk_age_updates"] = self.collector.refresher.mean_age_updates()
