@@ -20,10 +20,20 @@ def _tiny(out, **kw):
                                  output_dir=str(out), repo_id="local/test", seed=7, log_every=0, **kw)
 
 
+def sb3_temp_dirs() -> set:
+    import tempfile
+    from pathlib import Path
+
+    return set(Path(tempfile.gettempdir()).glob("SB3-*"))
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("loco") / "hopper"
-    return out, make_locomotion_demos(_tiny(out), verbose=False)
+    before = sb3_temp_dirs()
+    made = make_locomotion_demos(_tiny(out), verbose=False)
+    assert sb3_temp_dirs() <= before  # SB3 left no logger folder of its own in the temp dir
+    return out, made
 
 
 def test_dataset_matches_summary_and_trains(tiny_run, tmp_path):

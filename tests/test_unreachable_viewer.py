@@ -25,7 +25,9 @@ from lerobot_dfx.viz.rerun_stream import RerunConfig, RerunStream, load_scalars
 RERUN_BINARY = Path(importlib.util.find_spec("rerun_cli").origin).parent / "rerun"
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 1.0
-MARGIN_S = 2.0  # thread start and join on a loaded 2-core machine
+# Thread start and join: 4.8 s were seen for a 1 s timeout with a Lift run and a second pytest beside it. What the
+# tests check is that the wait is bounded (without the timeout it never ends), not how fast the machine is.
+MARGIN_S = 6.0
 
 
 def closed_port() -> int:

@@ -94,6 +94,7 @@ def train_expert(cfg: LocomotionDemosConfig, verbose: bool = True):
     """Train an SB3 expert on the flat gymnasium env for cfg.train_steps env steps; returns (model, seconds)."""
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     class _Progress(BaseCallback):
         def __init__(self, every: int):
@@ -117,6 +118,9 @@ def train_expert(cfg: LocomotionDemosConfig, verbose: bool = True):
         n = env.action_space.shape[0]
         kwargs["action_noise"] = NormalActionNoise(np.zeros(n), 0.1 * np.ones(n))
     model = _algo_class(cfg.algo)("MlpPolicy", env, **kwargs)
+    # SB3's learn() otherwise configures a logger with a folder of its own: an empty SB3-<time> dir in the temp dir
+    # at every training. The progress is ours (_Progress); SB3's logger writes nowhere.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     t0 = time.time()
     model.learn(cfg.train_steps, callback=_Progress(cfg.log_every if verbose else 0))
     seconds = time.time() - t0
