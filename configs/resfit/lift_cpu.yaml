@@ -25,7 +25,7 @@ eval_every: 5000
 eval_episodes: 50  # +-0.09-0.13 per point (95%); the kept policies get 100 held-out episodes each
 final_eval_episodes: 100
 eval_n_envs: 10
-eval_modes: [stochastic]
+eval_modes: [deterministic]  # the ResFiT reference evaluates the residual without its exploration noise: step 0 is the base itself
 checkpoint_every: 10000
 seed: 0
 torch_threads: 1
