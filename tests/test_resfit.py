@@ -332,33 +332,26 @@ def resfit_args(base_dir, demos, out, preset, task="two_route", steps=96, extra=
                                     ("vanilla", "maxq", "maxq_bcsr", "dfexpense", "dfexpense_isolated",
                                      "dfexpense_nobcsr", "dfexpense_mean", "dfexpense_sample")])
 def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, tiny_base_dir, demo_dataset, tmp_path):
-    """ResFiT's whole run (with demo rows) and eval of its folder. Only dfexpense in the default run; the other
-    presets are slow: test_finetune.py::test_every_preset_drives_the_fleet_collector[resfit-*] tests each of them
-    as ResFiT's collector configuration."""
-    from lerobot_dfx.cli import main
-
-    out = tmp_path / "run"
-    assert main(resfit_args(tiny_base_dir, demo_dataset, out, preset)) == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["algo"] == "resfit" and summary["env_steps"] == 96 and summary["updates"] > 0
-    config = json.loads((out / "run_config.json").read_text())
-    assert config["offline_rows"] > 0
-    assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
-
-
-def test_resfit_with_stored_base_chunks_runs_end_to_end(tiny_base_dir, demo_dataset, tmp_path):
-    """The trainer's wiring of base_chunks='stored': online rows with their a_base(s) and a later a_base(s'), demo
-    rows with theirs, n-step windows carrying them, checkpoints of them."""
+    """ResFiT's whole run (with demo rows, the base chunks stored per row as the Lift config has them: online rows'
+    a_base(s) and later a_base(s'), demo rows' own, n-step windows carrying them, a checkpoint of them) and eval of
+    its folder. Only dfexpense in the default run; the other presets are slow:
+    test_finetune.py::test_every_preset_drives_the_fleet_collector[resfit-*] tests each of them as ResFiT's collector
+    configuration. The fresh base chunks (the default) run end to end in
+    test_task_suites.py::test_resfit_runs_every_preset_on_a_robosuite_task."""
     from lerobot_dfx.cli import main
 
     out = tmp_path / "run"
     extra = ("--algorithm.base_chunks=stored", "--algorithm.n_step=2", "--checkpoint_every=48")
-    assert main(resfit_args(tiny_base_dir, demo_dataset, out, "dfexpense", extra=extra)) == 0
-    assert json.loads((out / "summary.json").read_text())["updates"] > 0
+    assert main(resfit_args(tiny_base_dir, demo_dataset, out, preset, extra=extra)) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algo"] == "resfit" and summary["env_steps"] == 96 and summary["updates"] > 0
+    config = json.loads((out / "run_config.json").read_text())
+    assert config["offline_rows"] > 0
     last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
     assert np.isfinite(last["q_action_loss"]) and "residual_abs" in last  # the actor learned too
     assert "time_learn_base_s" not in last and last["time_collect_base_s"] > 0  # no base call in the learner
     assert "next_chunk_age" not in last  # ResFiT's a_base(s') never lag the learner
+    assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0
 
 
 def test_resfit_without_demos_for_another_task_is_a_clear_error(tiny_base_dir, tmp_path):
