@@ -30,6 +30,7 @@ results:
   - docs/results/builtin_compare   # two_route: the main comparison, the ablations and the component sizes
   - docs/results/lift_compare      # robomimic_lift
   - docs/results/can_compare       # robomimic_can
+  - docs/results/lift_resfit       # robomimic_lift with ResFiT (configs/resfit/lift_cpu.yaml)
 
 claims:
   - name: DF-ExpEnse beats vanilla DSRL
@@ -37,6 +38,12 @@ claims:
     baseline: vanilla
     metrics: [auc, final]
     results: &compare [builtin_compare, lift_compare, can_compare]
+
+  - name: DF-ExpEnse beats vanilla under ResFiT
+    method: dfexpense
+    baseline: vanilla
+    metrics: [auc, final]
+    results: [lift_resfit]
 
   - name: DF-ExpEnse beats Max-Q
     method: dfexpense
