@@ -451,8 +451,9 @@ class Trainer:
         row = {"env_steps": steps, "wall_s": round(wall, 1), **headline, "eval_episodes": cfg.eval_episodes, **per_mode,
                **self.collector.stats.snapshot(), **self.loop.last, "updates": self.loop.updates,
                **self.timer.snapshot(wall)}
-        if self.collector.refresher is not None and self.agent.bootstrap_goes_stale:  # how far the TD target's a'
-            # lag the actor, in refreshes (ResFiT's stored a_base(s') do not depend on the learner: no lag)
+        # How far the TD target's kept a' lag the actor, in refreshes (DSRL-NA's; ResFiT's stored a_base(s') do not
+        # depend on the learner, so they have no lag to report).
+        if self.collector.refresher is not None and self.agent.bootstrap_goes_stale:
             row["next_chunk_age"] = self.collector.refresher.mean_age()
             if self.buffer.next_chunk_updates:  # and in learner updates (refresh_max_age caps what the TD target uses)
                 row["next_chunk_age_updates"] = self.collector.refresher.mean_age_updates()
