@@ -23,6 +23,19 @@ def base_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (finetune's default is 1)")
 
 
+def algorithm_config(path: str | None, config_class, algorithm: str):
+    """`config_class`, with the `algorithm:` section of a finetune YAML over its defaults (none: the defaults); a
+    YAML whose algorithm.type is not `algorithm` stops the benchmark."""
+    if path is None:
+        return config_class()
+    import yaml
+
+    section = dict(yaml.safe_load(Path(path).read_text()).get("algorithm") or {})
+    if section.pop("type", algorithm) != algorithm:
+        raise SystemExit(f"{path}: this benchmark is {algorithm}'s, its algorithm.type must be {algorithm}")
+    return config_class(**section)
+
+
 def make_base(path: str | None, steps: int | None, fast_sampling: bool = True):
     """The base at `path` (or an untrained one of the default architecture) and its source. With fast sampling the
     U-Net is traced from its first call: benchmarks time a long run's steady state (a finetune traces after ~60

@@ -44,7 +44,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_foundation import base_arguments, make_base  # noqa: E402
+from bench_foundation import algorithm_config, base_arguments, make_base  # noqa: E402
 
 from lerobot_dfx.agents.bootstrap import NextChunkRefresher  # noqa: E402
 from lerobot_dfx.agents.distillation import collection_call, distillation_pairs  # noqa: E402
@@ -87,18 +87,6 @@ def filled_buffer(pairs: int, base, dims, rows: int, terminal_fraction: float, g
     made = torch.arange(rows, device=base.device)  # every row with an a' (td_bootstrap='refreshed'; others ignore it)
     buffer.set_next_chunks(made, torch.rand(rows, dims["chunk_dim"], generator=generator).to(base.device) * 2 - 1, 0)
     return buffer
-
-
-def algorithm_config(path: str | None) -> DSRLConfig:
-    """DSRLConfig, with the `algorithm:` section of a finetune YAML (e.g. configs/dsrl/lift.yaml) over its defaults."""
-    if path is None:
-        return DSRLConfig()
-    import yaml
-
-    section = dict(yaml.safe_load(Path(path).read_text()).get("algorithm") or {})
-    if section.pop("type", "dsrl") != "dsrl":
-        raise SystemExit(f"{path}: the learner benchmark is DSRL-NA's, its algorithm.type must be dsrl")
-    return DSRLConfig(**section)
 
 
 def make_round(name: str, agent, base, buffer, n_envs: int, m: int, generator, sync):
@@ -154,7 +142,7 @@ def main():
         base.policy.to(args.device)
     base, source = bases[True]
     dims = agent_dims(base)
-    cfg = algorithm_config(args.config)
+    cfg = algorithm_config(args.config, DSRLConfig, "dsrl")
     agents = {}
     reference_steps = args.reference_noise_critic_steps
     if reference_steps is None:

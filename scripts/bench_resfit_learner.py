@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_foundation import make_base  # noqa: E402
+from bench_foundation import algorithm_config, make_base  # noqa: E402
 
 from lerobot_dfx.agents.bootstrap import NextChunkRefresher  # noqa: E402
 from lerobot_dfx.agents.distillation import collection_call  # noqa: E402
@@ -35,15 +35,6 @@ from lerobot_dfx.policies.finetuned import agent_dims  # noqa: E402
 from lerobot_dfx.rl.buffer import ReplayBuffer  # noqa: E402
 from lerobot_dfx.rl.offline import with_base_chunks  # noqa: E402
 from lerobot_dfx.rl.trainer import sample_batch  # noqa: E402
-
-
-def algorithm_config(path: str) -> ResFiTConfig:
-    import yaml
-
-    section = dict(yaml.safe_load(Path(path).read_text()).get("algorithm") or {})
-    if section.pop("type", "resfit") != "resfit":
-        raise SystemExit(f"{path}: this benchmark is ResFiT's, its algorithm.type must be resfit")
-    return ResFiTConfig(**section)
 
 
 def synthetic_rows(n: int, dims: dict, generator) -> dict[str, torch.Tensor]:
@@ -115,7 +106,7 @@ def main():
     torch.set_num_threads(1)
     base, source = make_base(args.base, args.steps)
     dims = agent_dims(base)
-    cfg = algorithm_config(args.config)
+    cfg = algorithm_config(args.config, ResFiTConfig, "resfit")
     generator = torch.Generator().manual_seed(0)
     sides = {name: make_round(dataclasses.replace(cfg, base_chunks=name), dims, base, args.n_envs, args.candidates,
                               generator) for name in ("fresh", "stored")}

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from lerobot_dfx.agents.bootstrap import NextChunkRefresher
 from lerobot_dfx.agents.resfit import ResFiTAgent, ResFiTConfig
 from lerobot_dfx.exploration.config import ExplorationConfig
 from lerobot_dfx.exploration.scoring import CandidateSpec
@@ -197,22 +198,18 @@ def test_batches_mix_online_and_demo_rows_by_the_offline_fraction():
 
 
 # ---- base_chunks='stored': a_base(s) and a_base(s') made once per row, no base call in an update -----------------
-class RecordingRefresher:
+class RecordingRefresher(NextChunkRefresher):
     """A NextChunkRefresher that also records what it was asked for: (rows, s', w') of each request."""
 
-    def __new__(cls, *args, **kwargs):
-        from lerobot_dfx.agents.bootstrap import NextChunkRefresher
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.log = []
 
-        class Recording(NextChunkRefresher):
-            def requests(self):
-                out = super().requests()
-                if out is not None:
-                    self.log.append((self._pending.clone(), *out))
-                return out
-
-        made = Recording(*args, **kwargs)
-        made.log = []
-        return made
+    def requests(self):
+        out = super().requests()
+        if out is not None:
+            self.log.append((self._pending.clone(), *out))
+        return out
 
 
 def stored_collection(base, agent, preset: str, steps: int = 40, seed: int = 0):
