@@ -56,7 +56,9 @@ def test_threads_keep_their_own_phases_and_parts():
     assert row["time_learn_base_s"] >= 0.1 and row["time_learn_s"] >= row["time_learn_base_s"]
     assert row["time_collect_env_s"] >= 0.05 and row["time_collect_learner_wait_s"] > 0
     assert "time_collect_base_s" not in row and "time_learn_env_s" not in row  # no part charged across threads
-    assert row["time_collect_s"] >= row["time_collect_env_s"] + row["time_collect_learner_wait_s"]
+    # Each figure is rounded to the millisecond: two rounded parts can sum past their rounded phase by up to 1 ms
+    # (0.050 + 0.052 > 0.102 in floating point was seen on CI).
+    assert row["time_collect_s"] >= row["time_collect_env_s"] + row["time_collect_learner_wait_s"] - 1e-3
 
 
 def test_overlap_needs_one_process_and_one_thread_count():
