@@ -566,35 +566,9 @@ def test_config_field(name, command, args, patterns, base_dir, tmp_path, capsys)
 
 
 # ---- 8. what the checks must not reject, and configs changed after they were made -------------------------------
+# Every committed config passing the field checks: test_configs.test_config_file_parses (it parses each one, every
+# run of a sweep as the finetune it launches, and validates it too).
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-
-
-def _config_class(path: Path):
-    from lerobot_dfx.commands.demos import DemosConfig
-    from lerobot_dfx.commands.evaluate import EvalConfig
-    from lerobot_dfx.commands.finetune import FinetuneConfig
-    from lerobot_dfx.commands.pretrain import PretrainConfig
-
-    if path.parent.name in ("dsrl", "resfit"):
-        return FinetuneConfig
-    kinds = {"demos": DemosConfig, "pretrain": PretrainConfig, "eval": EvalConfig, "finetune": FinetuneConfig}
-    return next(cls for kind, cls in kinds.items() if path.stem.startswith(kind))
-
-
-@pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.yaml")), ids=lambda p: str(p.relative_to(CONFIGS)))
-def test_every_committed_config_passes_the_field_checks(path):
-    import draccus
-
-    if path.parent.name == "experiments":  # every run of a sweep, as the finetune it launches
-        from test_configs import check_experiment_runs
-
-        check_experiment_runs(path)
-    elif path.name == "claims.yaml":  # the paper's claims, read by `lerobot-dfx claims`
-        from lerobot_dfx.commands.claims import load_spec
-
-        load_spec(path)
-    else:
-        draccus.parse(_config_class(path), config_path=str(path), args=[])
 
 
 def test_every_default_passes_the_field_checks():

@@ -18,6 +18,8 @@ from lerobot_dfx.cli import main
 
 # Never a real key: wandb never reads it offline; it is here to show that no file the run writes holds it.
 FAKE_KEY = "dfx0fake0key0" + "0123456789" * 3
+# One worker for the module: its fixture (two finetunes, W&B + TensorBoard) is most of its cost, and once is enough.
+pytestmark = pytest.mark.xdist_group("tracking")
 
 
 @pytest.fixture(scope="module")
