@@ -5,6 +5,7 @@ each preset in ResFiT's collector: test_finetune.py)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,6 +36,19 @@ def test_the_zero_initialised_residual_executes_exactly_the_base_action(tiny_bas
     chunk = agent.policy_chunk(s, tiny_base, torch.Generator().manual_seed(1))
     noise = torch.randn((3, *tiny_base.noise_shape), generator=torch.Generator().manual_seed(1))
     assert torch.equal(chunk, tiny_base.sample_conditioned(s, noise))
+
+
+def test_the_residual_at_bound_share_counts_entries_at_the_tanh_bound(tiny_base):
+    agent = tiny_agent(tiny_base, action_scale=0.1)
+    s, a_base = torch.randn(4, agent_dims(tiny_base)["obs_dim"]), torch.zeros(4, agent.chunk_dim)
+    assert agent.residual_at_bound(s, a_base) == 0.0  # the zero-initialised residual: r = 0 everywhere
+    last = agent.actor.net[-1]
+    with torch.no_grad():  # f = +10 on the first half of the entries, -0.1 on the rest: tanh 1.0 and -0.1
+        last.bias[: agent.chunk_dim // 2] = 10.0
+        last.bias[agent.chunk_dim // 2:] = -0.1
+    r = agent.actor(s, a_base)
+    assert r[:, : agent.chunk_dim // 2].abs().min() >= 0.095 and r[:, agent.chunk_dim // 2:].abs().max() < 0.095
+    assert agent.residual_at_bound(s, a_base) == pytest.approx((agent.chunk_dim // 2) / agent.chunk_dim)
 
 
 def test_exploration_noise_only_touches_the_actor_candidates_not_bcsr(tiny_base):
@@ -325,6 +339,17 @@ def resfit_args(base_dir, demos, out, preset, task="two_route", steps=96, extra=
     ]
 
 
+def residual_stats_script():
+    """scripts/resfit_residual_stats.py as a module."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "resfit_residual_stats.py"
+    spec = importlib.util.spec_from_file_location("resfit_residual_stats", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.mark.parametrize("preset", [p if p == "dfexpense" else pytest.param(p, marks=pytest.mark.slow) for p in
                                     ("vanilla", "maxq", "maxq_bcsr", "dfexpense", "dfexpense_isolated",
                                      "dfexpense_nobcsr", "dfexpense_mean", "dfexpense_sample")])
@@ -346,6 +371,9 @@ def test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it(preset, 
     assert config["offline_rows"] > 0
     last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
     assert np.isfinite(last["q_action_loss"]) and "residual_abs" in last  # the actor learned too
+    assert 0.0 <= last["residual_at_bound"] <= 1.0
+    stats = residual_stats_script().residual_stats(str(out), episodes=2, n_envs=2, seed=0, mode="deterministic")
+    assert stats["task"] == "two_route" and stats["decisions"] > 0 and 0.0 <= stats["share_at_bound"] <= 1.0
     assert "time_learn_base_s" not in last and last["time_collect_base_s"] > 0  # no base call in the learner
     assert "next_chunk_age" not in last  # ResFiT's a_base(s') never lag the learner
     assert main(["eval", f"--policy.path={out}", "--episodes=2", "--n_envs=2", f"--output={tmp_path / 'e.json'}"]) == 0

@@ -170,6 +170,12 @@ class ResFiTAgent(nn.Module):
         return (a_base + residual).clamp(-1.0, 1.0)
 
     @torch.no_grad()
+    def residual_at_bound(self, s: Tensor, a_base: Tensor, share: float = 0.95) -> float:
+        """The fraction of the residual's entries within (1 - share) of the bound, |r| >= share * action_scale: near 1,
+        the tanh is saturated and the bound limits how far the policy can move from the base."""
+        return (self.actor(s, a_base).abs() >= share * self.actor.action_scale).float().mean().item()
+
+    @torch.no_grad()
     def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:
         """M base noises per agent, all w ~ N(0, I): [n, M, H, A]."""
         return randn((s.shape[0], spec.m, *self.noise_shape), generator, s.device)
@@ -277,6 +283,7 @@ class ResFiTAgent(nn.Module):
             self.actor_optim.step()
             stats["actor_loss"] = actor_loss.item()
             stats["residual_abs"] = (a_pi - a_base).abs().mean().item()
+            stats["residual_at_bound"] = self.residual_at_bound(s, a_base)
 
         with torch.no_grad():
             for net, target in ((self.critic, self.critic_target), (self.actor, self.actor_target)):
