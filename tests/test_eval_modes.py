@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from conftest import random_history
+from conftest import SHORT_EPISODES, random_history
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
 from lerobot_dfx.cli import main
@@ -74,7 +74,9 @@ def test_finetune_evaluates_both_modes_and_saves_the_better_one(tiny_base_dir, t
 
 def test_one_eval_mode_and_a_chosen_saved_mode(tiny_base_dir, tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(run_args(tiny_base_dir, out, "--eval_modes=[deterministic]", "--policy_mode=deterministic")) == 0
+    # Episodes of 10 steps: what is checked is which modes are evaluated and saved, not how well they do.
+    assert main(run_args(tiny_base_dir, out, "--eval_modes=[deterministic]", "--policy_mode=deterministic",
+                         SHORT_EPISODES)) == 0
     row = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
     assert "eval_stochastic_success_rate" not in row
     assert row["eval_success_rate"] == row["eval_deterministic_success_rate"]

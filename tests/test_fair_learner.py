@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_args
+from conftest import SHORT_EPISODES, tiny_args
 from test_collector import AGENTS, fleet
 
 from lerobot_dfx.agents.dsrl import DSRLConfig, DSRLNAAgent
@@ -130,7 +130,8 @@ def test_streams_are_distinct_and_depend_on_seed_and_name_only():
 
 def test_the_evaluation_size_does_not_change_what_is_learned(tiny_base_dir, tmp_path):
     # A cheaper evaluation (fewer episodes per point) changes the curve's resolution, not the run: the evaluation
-    # draws from streams of its own, so the learner's networks come out bit for bit the same.
+    # draws from streams of its own, so the learner's networks come out bit for bit the same. (Episodes of 10 steps:
+    # the evaluations cost a third as much, and what is checked does not depend on their length.)
     from safetensors.torch import load_file
 
     from lerobot_dfx.cli import main
@@ -138,7 +139,7 @@ def test_the_evaluation_size_does_not_change_what_is_learned(tiny_base_dir, tmp_
     runs = {n: tmp_path / f"eval{n}" for n in (2, 5)}
     for n, out in runs.items():
         args = [a for a in tiny_args(tiny_base_dir, out, steps=96) if not a.startswith("--eval_episodes")]
-        assert main([*args, f"--eval_episodes={n}", "--final_eval_episodes=0"]) == 0
+        assert main([*args, f"--eval_episodes={n}", "--final_eval_episodes=0", SHORT_EPISODES]) == 0
     weights = [load_file(out / "model.safetensors") for out in runs.values()]
     assert_same_tensors(*weights)
     rows = [(out / "metrics.jsonl").read_text().splitlines() for out in runs.values()]

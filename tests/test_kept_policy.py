@@ -106,20 +106,33 @@ def test_the_best_policy_loads_with_lerobot_dfx_eval(tiny_run, tmp_path):
     assert json.loads(report.read_text())["episodes"] == 2
 
 
+# LeRobot's evaluator as its console script runs it (lerobot.scripts.lerobot_eval:main: plugins, then the CLI), once per
+# argument list, in one fresh process: each run pays LeRobot's imports (~5 s here) once for both folders.
+LEROBOT_EVAL_EACH = (
+    "import json, sys\n"
+    "from lerobot.scripts.lerobot_eval import main\n"
+    "for args in json.loads(sys.argv[1]):\n"
+    "    sys.argv = ['lerobot-eval', *args]\n"
+    "    main()\n"
+)
+
+
 def test_the_best_policy_and_a_checkpoints_policy_run_in_lerobot_eval(tiny_run, tmp_path):
     """LeRobot's own evaluator loads the kept best policy and a checkpoint's pretrained_model/ as they are."""
     import subprocess
+    import sys
 
-    from test_lerobot_env_types import LEROBOT_EVAL, plugin_env
+    from test_lerobot_env_types import plugin_env
 
-    for name, folder in (("best", tiny_run.dir / "best"),
-                         ("last", tiny_run.dir / "checkpoints" / "last" / "pretrained_model")):
-        out = tmp_path / name
-        cmd = [str(LEROBOT_EVAL), f"--policy.path={folder}", "--policy.device=cpu", "--env.type=two_route",
-               "--env.episode_length=6", "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=0", f"--output_dir={out}"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=540, env=plugin_env(tmp_path), cwd=tmp_path)
-        assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
-        assert json.loads((out / "eval_info.json").read_text())["overall"]["n_episodes"] == 2
+    folders = {"best": tiny_run.dir / "best", "last": tiny_run.dir / "checkpoints" / "last" / "pretrained_model"}
+    runs = [[f"--policy.path={folder}", "--policy.device=cpu", "--env.type=two_route", "--env.episode_length=6",
+             "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=0", f"--output_dir={tmp_path / name}"]
+            for name, folder in folders.items()]
+    proc = subprocess.run([sys.executable, "-c", LEROBOT_EVAL_EACH, json.dumps(runs)], capture_output=True, text=True,
+                          timeout=540, env=plugin_env(tmp_path), cwd=tmp_path)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    for name in folders:
+        assert json.loads((tmp_path / name / "eval_info.json").read_text())["overall"]["n_episodes"] == 2, name
 
 
 def test_every_run_says_where_its_time_went(tiny_run):

@@ -6,7 +6,7 @@ import os
 
 import pytest
 import torch
-from conftest import tiny_args
+from conftest import SHORT_EPISODES, tiny_args
 
 from lerobot_dfx.commands.finetune import FinetuneConfig
 from lerobot_dfx.utils import learner_threads, torch_threads
@@ -58,7 +58,7 @@ def test_the_updates_run_on_learner_threads_and_the_collection_on_torch_threads(
     monkeypatch.setattr(FleetCollector, "step", recording_step)
     before = torch.get_num_threads()
     try:
-        assert main(tiny_args(tiny_base_dir, tmp_path / "run", steps=64) + ["--learner_threads=3"]) == 0
+        assert main(tiny_args(tiny_base_dir, tmp_path / "run", steps=64) + ["--learner_threads=3", SHORT_EPISODES]) == 0
     finally:
         torch.set_num_threads(before)  # finetune sets torch_threads for the process
     assert seen == {"update": {3}, "collect": {1}}
