@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_dfx.agents.resfit import ResFiTConfig
+from lerobot_dfx.agents.resfit import AT_BOUND, ResFiTConfig
 from lerobot_dfx.envs import make_vector_env
 from lerobot_dfx.policies.finetuned import load_finetuned
 from lerobot_dfx.rl.rollout import run_episodes, summarize
@@ -42,7 +42,7 @@ def residual_stats(folder: str, episodes: int, n_envs: int, seed: int, mode: str
     r = torch.cat([x.flatten() for x in residuals]).numpy()
     return {"folder": folder, "task": task, "mode": mode, "action_scale": scale, "decisions": len(residuals),
             "success_rate": summarize(results)["success_rate"], "mean_abs_over_bound": float(np.mean(r)),
-            "share_at_bound": float(np.mean(r >= 0.95))}
+            "share_at_bound": float(np.mean(r >= AT_BOUND))}
 
 
 def main() -> None:

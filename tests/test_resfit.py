@@ -43,7 +43,7 @@ def test_the_residual_at_bound_share_counts_entries_at_the_tanh_bound(tiny_base)
     s, a_base = torch.randn(4, agent_dims(tiny_base)["obs_dim"]), torch.zeros(4, agent.chunk_dim)
     assert agent.residual_at_bound(s, a_base) == 0.0  # the zero-initialised residual: r = 0 everywhere
     last = agent.actor.net[-1]
-    with torch.no_grad():  # f = +10 on the first half of the entries, -0.1 on the rest: tanh 1.0 and -0.1
+    with torch.no_grad():  # f = +10 on the first half of the entries (r = 0.1), -0.1 on the rest (r = -0.01)
         last.bias[: agent.chunk_dim // 2] = 10.0
         last.bias[agent.chunk_dim // 2:] = -0.1
     r = agent.actor(s, a_base)

@@ -121,6 +121,10 @@ class ResFiTConfig(AlgorithmConfig):
         return []
 
 
+# A residual entry counts as at its bound from this fraction of action_scale on (tanh(f) >= 0.95: |f| >= 1.83).
+AT_BOUND = 0.95
+
+
 class ResidualActor(nn.Module):
     """pi_theta(s, a_base) = action_scale * tanh(f(s, a_base)); f's last layer starts at zero, so pi starts at 0."""
 
@@ -170,10 +174,10 @@ class ResFiTAgent(nn.Module):
         return (a_base + residual).clamp(-1.0, 1.0)
 
     @torch.no_grad()
-    def residual_at_bound(self, s: Tensor, a_base: Tensor, share: float = 0.95) -> float:
-        """The fraction of the residual's entries within (1 - share) of the bound, |r| >= share * action_scale: near 1,
-        the tanh is saturated and the bound limits how far the policy can move from the base."""
-        return (self.actor(s, a_base).abs() >= share * self.actor.action_scale).float().mean().item()
+    def residual_at_bound(self, s: Tensor, a_base: Tensor) -> float:
+        """The share of the residual's entries at the bound, |r| >= AT_BOUND * action_scale: near 1, the tanh is
+        saturated and the bound, not the critic, limits how far the policy moves from the base."""
+        return (self.actor(s, a_base).abs() >= AT_BOUND * self.actor.action_scale).float().mean().item()
 
     @torch.no_grad()
     def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:

@@ -12,8 +12,8 @@ class MetricsLog:
 
     COLUMNS = ("env_steps", "wall_s", "eval_success_rate", "eval_success_lo", "eval_success_hi", "eval_return",
                "train_success_rate", "q_action_loss", "q_noise_loss", "actor_loss", "temperature", "entropy",
-               "q_mean", "q_std_heads", "residual_abs", "residual_at_bound", "bcsr_win_rate", "chosen_index_mean", "env_faults", "eval_env_faults",
-               "e3b_dynamics_loss", "e3b_inverse_loss", "p2e_dynamics_loss", "updates")
+               "q_mean", "q_std_heads", "residual_abs", "residual_at_bound", "bcsr_win_rate", "chosen_index_mean",
+               "env_faults", "eval_env_faults", "e3b_dynamics_loss", "e3b_inverse_loss", "p2e_dynamics_loss", "updates")
 
     def __init__(self, directory: Path, rows: list[dict] | None = None):
         """rows: a resumed run's rows up to its checkpoint; the files are rewritten with them (later rows, written
