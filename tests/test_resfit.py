@@ -291,10 +291,14 @@ def test_an_update_on_stored_base_chunks_makes_no_base_call_and_reads_the_rows(t
     agent = tiny_agent(tiny_base, base_chunks="stored", critic_warmup_steps=0, actor_delay=1)
     _, buffer, _ = stored_collection(tiny_base, agent, "dfexpense")
     batch = buffer.sample(8, torch.Generator().manual_seed(0))
+    with torch.no_grad():  # f = +10 on a third of the entries: the logged share is then not 0
+        agent.actor.net[-1].bias[: agent.chunk_dim // 3] = 10.0
+    a_next, a_base = agent.base_chunks(batch, NoBase(tiny_base))
+    before = agent.residual_at_bound(batch["obs"], a_base)
     stats = agent.update(batch, NoBase(tiny_base), torch.Generator().manual_seed(1))
     assert np.isfinite(stats["q_action_loss"]) and "actor_loss" in stats
-    a_next, a_base = agent.base_chunks(batch, NoBase(tiny_base))
     assert torch.equal(a_next, batch["next_chunk"]) and torch.equal(a_base, batch["distill_chunk"][:, 0])
+    assert before > 0 and stats["residual_at_bound"] == before  # the share of the residual the actor step used
 
 
 def test_nstep_rows_keep_their_own_decisions_stored_fields():

@@ -125,6 +125,16 @@ class ResFiTConfig(AlgorithmConfig):
 AT_BOUND = 0.95
 
 
+def with_residual(a_base: Tensor, residual: Tensor) -> Tensor:
+    """The executed chunk clip(a_base + r, -1, 1)."""
+    return (a_base + residual).clamp(-1.0, 1.0)
+
+
+def share_at_bound(residual: Tensor, action_scale: float) -> float:
+    """The share of the entries of r with |r| >= AT_BOUND * action_scale."""
+    return (residual.abs() >= AT_BOUND * action_scale).float().mean().item()
+
+
 class ResidualActor(nn.Module):
     """pi_theta(s, a_base) = action_scale * tanh(f(s, a_base)); f's last layer starts at zero, so pi starts at 0."""
 
@@ -171,13 +181,13 @@ class ResFiTAgent(nn.Module):
         residual = self.actor(s, a_base)
         if exploration_std > 0:
             residual = residual + exploration_std * randn(residual.shape, generator, residual.device)
-        return (a_base + residual).clamp(-1.0, 1.0)
+        return with_residual(a_base, residual)
 
     @torch.no_grad()
     def residual_at_bound(self, s: Tensor, a_base: Tensor) -> float:
         """The share of the residual's entries at the bound, |r| >= AT_BOUND * action_scale: near 1, the tanh is
         saturated and the bound, not the critic, limits how far the policy moves from the base."""
-        return (self.actor(s, a_base).abs() >= AT_BOUND * self.actor.action_scale).float().mean().item()
+        return share_at_bound(self.actor(s, a_base), self.actor.action_scale)
 
     @torch.no_grad()
     def candidate_noises(self, s: Tensor, spec: CandidateSpec, generator: torch.Generator | None = None) -> Tensor:
@@ -279,7 +289,8 @@ class ResFiTAgent(nn.Module):
 
         stats = {"q_action_loss": critic_loss.item(), "q_mean": q.mean().item(), "q_std_heads": q.std(-1).mean().item()}
         if self.updates > cfg.critic_warmup_steps and int(self.updates) % cfg.actor_delay == 0:
-            a_pi = self.residual_chunk(s, a_base)
+            residual = self.actor(s, a_base)  # once: the loss's chunk and the logged share both use it
+            a_pi = with_residual(a_base, residual)
             actor_loss = -self.action_values(s, a_pi).mean()
             self.actor_optim.zero_grad(set_to_none=True)
             actor_loss.backward()
@@ -287,7 +298,7 @@ class ResFiTAgent(nn.Module):
             self.actor_optim.step()
             stats["actor_loss"] = actor_loss.item()
             stats["residual_abs"] = (a_pi - a_base).abs().mean().item()
-            stats["residual_at_bound"] = self.residual_at_bound(s, a_base)
+            stats["residual_at_bound"] = share_at_bound(residual.detach(), self.actor.action_scale)  # before the step
 
         with torch.no_grad():
             for net, target in ((self.critic, self.critic_target), (self.actor, self.actor_target)):
