@@ -26,6 +26,7 @@ from draccus.argparsing import ArgumentParser
 from draccus.help_formatter import SimpleHelpFormatter
 
 from lerobot_dfx.allocator import keep_freed_memory
+from lerobot_dfx.draccus_help import memoize_draccus_help
 from lerobot_dfx.errors import DfxError
 
 # Set to "1" while a command runs without --verbose (see `console`).
@@ -65,6 +66,7 @@ def parse_config(config_class, argv: list[str], prog: str):
     from lerobot_dfx.errors import ConfigError
     from lerobot_dfx.validation import FieldError
 
+    memoize_draccus_help()
     parser = ArgumentParser(config_class=config_class, prog=prog, formatter_class=_HelpFormatter)
     parser.parser.error = _argparse_error
     source = _ConfigSource(config_class, argv)

@@ -186,3 +186,32 @@ def test_verbose_is_a_flag_of_every_command(capsys):
     assert main(["--verbose"]) == 0 and "usage: lerobot-dfx [--verbose] <command>" in capsys.readouterr().out
     assert main(["eval", "--verbose", "--episodes=0", "--output="]) == 2  # taken out before the command's own parser
     assert capsys.readouterr().err.strip() == "lerobot-dfx eval: error: --episodes=0: must be an integer >= 1"
+
+
+def test_memoized_draccus_help_gives_draccus_own_help_text(monkeypatch, capsys):
+    """memoize_draccus_help caches draccus's help-text lookup per (class, field): every command's --help and a
+    LeRobot policy config's fields read the same with the cache as without it."""
+    from draccus.argparsing import ArgumentParser
+    from draccus.wrappers import docstring
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    from lerobot_dfx.draccus_help import memoize_draccus_help
+
+    memoize_draccus_help()
+    memoized = docstring.get_attribute_docstring
+    assert hasattr(memoized, "cache_info")  # parse_config and lerobot_dfx.policies apply it
+
+    def help_texts():
+        texts = []
+        for command in COMMANDS:
+            with pytest.raises(SystemExit) as done:  # argparse's --help exits 0
+                main([command, "--help"])
+            assert done.value.code == 0
+            texts.append(capsys.readouterr().out)
+        return texts + [ArgumentParser(config_class=DiffusionConfig, prog="diffusion").parser.format_help()]
+
+    cached = help_texts()
+    assert memoized.cache_info().hits > 0
+    monkeypatch.setattr(docstring, "get_attribute_docstring", memoized.__wrapped__)  # draccus's own lookup
+    assert help_texts() == cached
+    assert "CPU threads for torch" in cached[list(COMMANDS).index("finetune")]  # a field's comment, as help

@@ -14,6 +14,7 @@ Only JSON and safetensors are ever read.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -68,6 +69,18 @@ def agent_dims(base: FrozenBase) -> dict:
 
 # ---- saving ------------------------------------------------------------------------------------------------------
 def _base_config(base_dir: Path):
+    """The base's LeRobot config, read (through a draccus parser) once per version of its config.json: a run saves
+    its policy several times (each checkpoint, the final and the best policy), from one base. Callers only read it."""
+    config_file = Path(base_dir) / "config.json"
+    try:
+        stat = config_file.stat()
+    except OSError as err:
+        raise CheckpointError(f"{config_file} could not be read as a LeRobot policy config: {err}") from err
+    return _read_base_config(str(base_dir), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_base_config(base_dir: str, mtime_ns: int, size: int):
     from lerobot.configs import PreTrainedConfig
 
     import lerobot_dfx.policies.flow  # noqa: F401  (registers dfx_flow)
@@ -75,7 +88,8 @@ def _base_config(base_dir: Path):
     try:
         return PreTrainedConfig.from_pretrained(base_dir)
     except Exception as err:
-        raise CheckpointError(f"{base_dir / 'config.json'} could not be read as a LeRobot policy config: {err}") from err
+        raise CheckpointError(f"{Path(base_dir) / 'config.json'} could not be read as a LeRobot policy config: "
+                              f"{err}") from err
 
 
 def finetuned_config(agent, run_config: dict, dims: dict, base_dir: Path) -> DfxFinetunedConfig:

@@ -1,0 +1,23 @@
+"""draccus's help text, looked up once per config field instead of once per parser.
+
+draccus builds an argparse parser for every config it parses: lerobot-dfx's command lines, and LeRobot's own
+policy configs (`PreTrainedConfig.from_pretrained`, several per finetune: the base's, the finetuned policy's). For
+each field of each parser it finds the field's help text by scanning its class's source line by line
+(`draccus.wrappers.docstring.get_attribute_docstring`), which is most of what building a parser costs. That text
+is a function of the class and the field name alone, so `memoize_draccus_help` caches it for the process: a
+FinetuneConfig parser after the first is built in about half the time, with the same help text
+(tests/test_cli.py; `scripts/bench_config_parse.py` measures it). draccus's modules call the function through the
+module attribute, so replacing that attribute covers every caller.
+"""
+
+from __future__ import annotations
+
+import functools
+
+
+@functools.cache
+def memoize_draccus_help() -> None:
+    """Cache draccus's help-text lookup per (class, field) for this process (idempotent)."""
+    from draccus.wrappers import docstring
+
+    docstring.get_attribute_docstring = functools.cache(docstring.get_attribute_docstring)
