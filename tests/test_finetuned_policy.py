@@ -168,3 +168,23 @@ def test_bad_folders_give_checkpoint_errors(base_dir, tmp_path):
         DfxFinetunedPolicy.from_pretrained(out)
     with pytest.raises(CheckpointError, match="dfx_finetuned"):
         DfxFinetunedPolicy.from_pretrained(base_dir)
+
+
+def test_the_base_config_is_read_once_per_version_of_its_file(base_dir, tmp_path):
+    """A run saves its policy several times from one base: the base's config is parsed once, and again only once
+    its config.json changed (a base re-made in place)."""
+    import shutil
+
+    from lerobot_dfx.errors import CheckpointError
+    from lerobot_dfx.policies.finetuned import _base_config
+
+    base = shutil.copytree(base_dir, tmp_path / "base")
+    first = _base_config(base)
+    assert _base_config(base) is first  # read once
+    raw = json.loads((base / "config.json").read_text())
+    raw["n_action_steps"] = first.n_action_steps - 1
+    (base / "config.json").write_text(json.dumps(raw, indent=4))
+    changed = _base_config(base)
+    assert changed is not first and changed.n_action_steps == first.n_action_steps - 1
+    with pytest.raises(CheckpointError, match="could not be read as a LeRobot policy config"):
+        _base_config(tmp_path / "missing")
