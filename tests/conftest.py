@@ -43,7 +43,7 @@ RUN_FIRST = (
     "test_the_evaluation_size_does_not_change_what_is_learned",
     "test_resfit_runs_every_preset_on_the_builtin_task_and_eval_loads_it",
     "test_resfit_runs_every_preset_on_a_robosuite_task",
-    "test_a_finetune_streaming_to_an_unreachable_viewer_ends_and_saves_its_policy",
+    "test_a_finetune_streaming_to_a_viewer_that_never_answers_ends_and_saves_its_policy",
 )
 
 

@@ -145,13 +145,11 @@ def test_a_viewer_that_is_there_gets_the_whole_stream_and_no_warning(rerun_serve
     assert server.poll() is None
 
 
-@pytest.mark.parametrize("viewer", ["closed_port", "never_answers"])
-def test_a_finetune_streaming_to_an_unreachable_viewer_ends_and_saves_its_policy(viewer, tiny_base_dir, tmp_path):
-    """`lerobot-dfx finetune --rerun.mode=connect` at an address nothing answers: the process exits 0, in bounded
-    time, with its policy and card saved and one warning about the stream."""
+def test_a_finetune_streaming_to_a_viewer_that_never_answers_ends_and_saves_its_policy(tiny_base_dir, tmp_path):
+    """`lerobot-dfx finetune --rerun.mode=connect` at a viewer that takes the connection and never answers: the
+    process exits 0, in bounded time, with its policy and card saved and one warning about the stream."""
     out = tmp_path / "run"
-    with contextlib.ExitStack() as stack:
-        port = closed_port() if viewer == "closed_port" else stack.enter_context(silent_viewer())
+    with silent_viewer() as port:
         args = tiny_args(tiny_base_dir, out, steps=16) + ["--eval_every=16", SHORT_EPISODES, "--rerun.mode=connect",
                                                           f"--rerun.address={url(port)}", f"--rerun.timeout_s={TIMEOUT_S}"]
         start = time.monotonic()
@@ -159,10 +157,32 @@ def test_a_finetune_streaming_to_an_unreachable_viewer_ends_and_saves_its_policy
                               timeout=400, cwd=tmp_path)
         wall = time.monotonic() - start
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for name in ("config.json", "model.safetensors", "README.md", "summary.json"):
-        assert (out / name).is_file(), name
+    assert_policy_saved(out)
     warnings = [line for line in proc.stderr.splitlines() if line.startswith("WARNING lerobot_dfx.viz")]
-    expected = NO_ANSWER[:1] if viewer == "closed_port" else NO_ANSWER
-    assert len(warnings) == 1 and url(port) in warnings[0] and any(w in warnings[0] for w in expected), (
+    assert len(warnings) == 1 and url(port) in warnings[0] and any(w in warnings[0] for w in NO_ANSWER), (
         proc.stderr[-3000:])
     assert wall < 300, wall
+
+
+def test_a_finetune_streaming_to_a_closed_port_warns_once_and_saves_its_policy(tiny_base_dir, tmp_path, caplog):
+    """The same at an address nothing listens on, in this process: the stream is off from the start, so there is no
+    connection for the process's exit to wait on (test_nothing_listening_is_a_warning_at_the_start_and_no_wait);
+    what is checked is the run's own end."""
+    from lerobot_dfx.cli import main
+
+    out, port = tmp_path / "run", closed_port()
+    args = tiny_args(tiny_base_dir, out, steps=16) + ["--eval_every=16", SHORT_EPISODES, "--rerun.mode=connect",
+                                                      f"--rerun.address={url(port)}", f"--rerun.timeout_s={TIMEOUT_S}"]
+    start = time.monotonic()
+    with caplog.at_level(logging.WARNING, logger="lerobot_dfx.viz.rerun_stream"):
+        assert main(args) == 0
+    assert time.monotonic() - start < 300
+    assert_policy_saved(out)
+    warnings = [r.getMessage() for r in caplog.records if r.name == "lerobot_dfx.viz.rerun_stream"
+                and r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and url(port) in warnings[0] and NO_ANSWER[0] in warnings[0], warnings
+
+
+def assert_policy_saved(out: Path) -> None:
+    for name in ("config.json", "model.safetensors", "README.md", "summary.json"):
+        assert (out / name).is_file(), name
