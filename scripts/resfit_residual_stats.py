@@ -16,10 +16,9 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from lerobot_dfx.agents.resfit import AT_BOUND, ResFiTConfig
+from lerobot_dfx.agents.resfit import ResFiTConfig, share_at_bound
 from lerobot_dfx.envs import make_vector_env
 from lerobot_dfx.policies.finetuned import load_finetuned
 from lerobot_dfx.rl.rollout import run_episodes, summarize
@@ -39,10 +38,10 @@ def residual_stats(folder: str, episodes: int, n_envs: int, seed: int, mode: str
     finally:
         venv.close()
         hook.remove()
-    r = torch.cat([x.flatten() for x in residuals]).numpy()
+    r = torch.cat([x.flatten() for x in residuals])  # |r| / action_scale
     return {"folder": folder, "task": task, "mode": mode, "action_scale": scale, "decisions": len(residuals),
-            "success_rate": summarize(results)["success_rate"], "mean_abs_over_bound": float(np.mean(r)),
-            "share_at_bound": float(np.mean(r >= AT_BOUND))}
+            "success_rate": summarize(results)["success_rate"], "mean_abs_over_bound": float(r.mean()),
+            "share_at_bound": share_at_bound(r, 1.0)}  # the agent's own rule, on residuals already over the bound
 
 
 def main() -> None:
