@@ -95,9 +95,9 @@ def _update_single_reference(self, name: str, index: int):
 
 
 def _lean_substeps(robot) -> None:
-    """Give a fixed-base robot with a plain composite controller the lean between-policy-steps control, and each
-    part controller the lean code computes exactly as robosuite does its lean run_controller. Called after every
-    reset: robosuite keeps the robot but builds new controllers."""
+    """Give each part controller of a kind the lean code computes exactly as robosuite does (the OSC arm, the
+    simple gripper) a lean run_controller, and a fixed-base robot with a plain composite controller the lean
+    between-policy-steps control. Called after every reset: robosuite keeps the robot but builds new controllers."""
     composite = robot.composite_controller
     for controller in composite.part_controllers.values() if composite is not None else ():
         if type(controller) is OperationalSpaceController:
