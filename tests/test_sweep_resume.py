@@ -7,7 +7,14 @@ import json
 import yaml
 
 from lerobot_dfx.cli import main
-from lerobot_dfx.commands.sweep import expand, launch_args, load_experiment, resolved_config, status
+from lerobot_dfx.commands.sweep import (
+    expand,
+    launch_args,
+    load_experiment,
+    resolved_config,
+    set_aside_summary,
+    status,
+)
 
 
 def experiment(tmp_path, base_dir, steps: int) -> list:
@@ -45,3 +52,25 @@ def test_a_finished_run_is_not_resumed(tiny_base_dir, tmp_path):
     assert main(run.args) == 0
     (run.folder / "sweep_run.json").write_text(json.dumps(run.record(resolved_config(run.args))))
     assert status(run) == "finished" and launch_args(run) == run.args
+
+
+def test_a_finished_run_whose_budget_grew_is_extended_from_its_checkpoint(tiny_base_dir, tmp_path):
+    (short,) = experiment(tmp_path, tiny_base_dir, steps=16)
+    assert main(short.args) == 0
+    (short.folder / "sweep_run.json").write_text(json.dumps(short.record(resolved_config(short.args))))
+    before = (short.folder / "metrics.jsonl").read_text().splitlines()
+    (run,) = experiment(tmp_path, tiny_base_dir, steps=32)  # the same experiment, a larger budget
+    assert status(run) == "extend"
+    args = launch_args(run)
+    assert "--resume=true" in args and "--overwrite=true" not in args
+    assert set_aside_summary(run).name == "summary_16.json" and status(run) == "resume"  # cut here: it resumes
+    assert main(args) == 0
+    summary = json.loads((run.folder / "summary.json").read_text())
+    assert summary["resumed_from"] == 16 and summary["env_steps"] == 32
+    lines = (run.folder / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["env_steps"] for line in lines] == [0, 16, 32] and lines[:2] == before  # rows kept
+    (run.folder / "sweep_run.json").write_text(json.dumps(run.record(resolved_config(run.args))))  # as sweep does
+    assert status(run) == "finished"
+    (other,) = experiment(tmp_path, tiny_base_dir, steps=64)
+    other.args = [*other.args, "--algorithm.lr=0.5"]  # a larger budget and another change: its results are kept
+    assert status(other) == "changed"

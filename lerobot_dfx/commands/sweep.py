@@ -24,7 +24,10 @@ the same when its arguments resolve to that config now. So pinning a value the r
 100` in the experiment) keeps it finished, and an edit to the config file it points at that changes what it runs
 makes it changed. Finished runs are skipped, so an interrupted sweep continues where it stopped; an unfinished run
 that left a checkpoint continues from it (`finetune --resume=true`) instead of starting over. A finished run whose
-config changed is an error (its results are not overwritten) unless --rerun_changed=true.
+config changed only by a larger total_env_steps is extended: it continues from its last checkpoint to the new
+budget (its rows so far kept; its summary.json set aside as summary_<old budget>.json first, so an interrupted
+extension resumes too). A finished run whose config changed otherwise is an error (its results are not
+overwritten) unless --rerun_changed=true.
 """
 
 from __future__ import annotations
@@ -237,8 +240,8 @@ def launch_order(runs: list[Run], order: str) -> list[Run]:
 
 
 def status(run: Run) -> str:
-    """'finished' (same arguments), 'changed' (finished with other arguments), 'resume' (unfinished, with a
-    checkpoint to continue from) or 'todo'."""
+    """'finished' (same arguments), 'extend' (finished, and now with only a larger total_env_steps), 'changed'
+    (finished with other arguments), 'resume' (unfinished, with a checkpoint to continue from) or 'todo'."""
     from lerobot_dfx.rl.checkpoint import has_checkpoint
 
     record, summary = run.folder / "sweep_run.json", run.folder / "summary.json"
@@ -247,14 +250,33 @@ def status(run: Run) -> str:
     recorded = json.loads(record.read_text())
     if "config" not in recorded:  # recorded before sweeps kept the config: the arguments must be the same
         return "finished" if recorded.get("args") == run.args else "changed"
-    return "finished" if same_config(recorded["config"], resolved_config(run.args)) else "changed"
+    now = resolved_config(run.args)
+    if same_config(recorded["config"], now):
+        return "finished"
+    return "extend" if grows_budget(recorded["config"], now) and has_checkpoint(run.folder) else "changed"
+
+
+def grows_budget(recorded: dict, now: dict) -> bool:
+    """The config now is the recorded one with a larger total_env_steps and nothing else changed."""
+    before, after = recorded.get("total_env_steps"), now.get("total_env_steps")
+    return (isinstance(before, int) and isinstance(after, int) and after > before
+            and same_config({**recorded, "total_env_steps": after}, now))
 
 
 def launch_args(run: Run) -> list[str]:
-    """The run's finetune arguments; an unfinished run with a checkpoint resumes from it instead of starting over."""
-    if status(run) != "resume":
+    """The run's finetune arguments; an unfinished run with a checkpoint, or a finished one whose budget grew,
+    continues from its checkpoint instead of starting over."""
+    if status(run) not in ("resume", "extend"):
         return run.args
     return [("--resume=true" if a == "--overwrite=true" else a) for a in run.args]
+
+
+def set_aside_summary(run: Run) -> Path:
+    """Before a finished run is extended: its summary.json becomes summary_<its budget>.json, so that the run
+    counts as unfinished (and resumes) until the extension ends. The path it was moved to."""
+    summary = run.folder / "summary.json"
+    steps = json.loads(summary.read_text()).get("env_steps", "old")
+    return summary.rename(run.folder / f"summary_{steps}.json")
 
 
 def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object, dict]:
@@ -262,6 +284,9 @@ def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object, dict]:
     config = resolved_config(run.args)
     log_dir.mkdir(parents=True, exist_ok=True)
     args = launch_args(run)
+    if status(run) == "extend":
+        log.info("extending %s to total_env_steps=%s (its summary kept as %s)", run.name, config["total_env_steps"],
+                 set_aside_summary(run).name)
     log_file = (log_dir / f"{run.task}_{run.label}_s{run.seed}.log").open("a" if args != run.args else "w")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "lerobot_dfx", *args], stdout=log_file,
