@@ -95,11 +95,15 @@ def test_sweep_runs_in_parallel_skips_finished_runs_and_guards_changed_ones(tiny
     summary = sweep(SweepConfig(experiment=str(path), jobs=2))  # resumable: nothing left to run
     assert summary["ran"] == 0 and (runs[0].folder / "summary.json").stat().st_mtime == stamp
 
-    spec["common"]["total_env_steps"] = 24
+    spec["common"]["eval_episodes"] = 3
     path.write_text(yaml.safe_dump(spec))
     with pytest.raises(ConfigError, match="other arguments"):
         sweep(SweepConfig(experiment=str(path)))
     assert (runs[0].folder / "summary.json").stat().st_mtime == stamp  # kept
+    spec["common"].update(eval_episodes=2, total_env_steps=24)  # only a larger budget: both runs would be extended
+    path.write_text(yaml.safe_dump(spec))
+    assert sweep(SweepConfig(experiment=str(path), dry_run=True))["todo"] == 2
+    assert (runs[0].folder / "summary.json").stat().st_mtime == stamp
     assert main(["report", f"--runs={tmp_path / 'sweep'}", f"--out={tmp_path / 'report'}", "--bootstrap_reps=50"]) == 0
     assert "| dfexpense_k2 |" in (tmp_path / "report" / "report.md").read_text()
     bad = tmp_path / "bad.yaml"
