@@ -266,7 +266,12 @@ def grows_budget(recorded: dict, now: dict) -> bool:
 def launch_args(run: Run) -> list[str]:
     """The run's finetune arguments; an unfinished run with a checkpoint, or a finished one whose budget grew,
     continues from its checkpoint instead of starting over."""
-    if status(run) not in ("resume", "extend"):
+    return continued_args(run, status(run))
+
+
+def continued_args(run: Run, state: str) -> list[str]:
+    """The arguments of a run in `state` (status's): resumed from its checkpoint where it has one to go on from."""
+    if state not in ("resume", "extend"):
         return run.args
     return [("--resume=true" if a == "--overwrite=true" else a) for a in run.args]
 
@@ -283,8 +288,9 @@ def launch(run: Run, log_dir: Path) -> tuple[subprocess.Popen, object, dict]:
     """The run's process, its log file and the config its arguments resolve to as it starts."""
     config = resolved_config(run.args)
     log_dir.mkdir(parents=True, exist_ok=True)
-    args = launch_args(run)
-    if status(run) == "extend":
+    state = status(run)  # resolves the run's config: once per launch
+    args = continued_args(run, state)
+    if state == "extend":
         log.info("extending %s to total_env_steps=%s (its summary kept as %s)", run.name, config["total_env_steps"],
                  set_aside_summary(run).name)
     log_file = (log_dir / f"{run.task}_{run.label}_s{run.seed}.log").open("a" if args != run.args else "w")

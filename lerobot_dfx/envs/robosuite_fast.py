@@ -79,16 +79,14 @@ def _cached_site(controller, name: str, sim) -> int:
 def _update_single_reference(self, name: str, index: int):
     """Controller._update_single_reference with one mj_jacSite call for both Jacobians; the velocities are the same
     products jacp @ qvel and jacr @ qvel robosuite computes (from its own separate calls, which give equal arrays)."""
-    sim, data = self.sim, self.sim.data._data
-    sid = _cached_site(self, name, sim)
-    jacp, jacr = np.zeros((3, sim.model.nv)), np.zeros((3, sim.model.nv))
-    mujoco.mj_jacSite(sim.model._model, data, jacp, jacr, sid)
-    qvel = data.qvel
+    data = self.sim.data._data
+    sid = _cached_site(self, name, self.sim)
+    jacp, jacr = _site_jacobians(self.sim, sid)
     ref = slice(None) if self.num_ref_sites == 1 else index
     self.ref_pos[ref] = data.site_xpos[sid]
     self.ref_ori_mat[ref] = data.site_xmat[sid].reshape([3, 3])
-    self.ref_pos_vel[ref] = np.dot(jacp, qvel)
-    self.ref_ori_vel[ref] = np.dot(jacr, qvel)
+    self.ref_pos_vel[ref] = np.dot(jacp, data.qvel)
+    self.ref_ori_vel[ref] = np.dot(jacr, data.qvel)
     self.J_pos[ref] = jacp.reshape((3, -1))[:, self.qvel_index]
     self.J_ori[ref] = jacr.reshape((3, -1))[:, self.qvel_index]
     self.J_full[ref] = np.vstack([self.J_pos[ref], self.J_ori[ref]])
@@ -179,10 +177,16 @@ def _osc_update(self) -> None:
     self.new_update = False
 
 
-def _site_velocities(sim, sid: int) -> tuple[np.ndarray, np.ndarray]:
-    """A site's linear and angular velocity, jacp @ qvel and jacr @ qvel (robosuite's get_site_xvelp / xvelr)."""
+def _site_jacobians(sim, sid: int) -> tuple[np.ndarray, np.ndarray]:
+    """A site's position and rotation Jacobians (3 x nv each) from one mj_jacSite call."""
     jacp, jacr = np.zeros((3, sim.model.nv)), np.zeros((3, sim.model.nv))
     mujoco.mj_jacSite(sim.model._model, sim.data._data, jacp, jacr, sid)
+    return jacp, jacr
+
+
+def _site_velocities(sim, sid: int) -> tuple[np.ndarray, np.ndarray]:
+    """A site's linear and angular velocity, jacp @ qvel and jacr @ qvel (robosuite's get_site_xvelp / xvelr)."""
+    jacp, jacr = _site_jacobians(sim, sid)
     qvel = sim.data._data.qvel
     return np.dot(jacp, qvel), np.dot(jacr, qvel)
 
