@@ -30,6 +30,7 @@ results:
   - docs/results/builtin_compare   # two_route: the main comparison, the ablations and the component sizes
   - docs/results/lift_compare      # robomimic_lift
   - docs/results/can_compare       # robomimic_can
+  - docs/results/can_compare_60k   # robomimic_can, the same runs extended to 60k env steps (can_compare_60k.yaml)
   - docs/results/lift_resfit       # robomimic_lift with ResFiT (configs/resfit/lift_cpu.yaml)
 
 claims:
@@ -37,7 +38,7 @@ claims:
     method: dfexpense
     baseline: vanilla
     metrics: [auc, final]
-    results: &compare [builtin_compare, lift_compare, can_compare]
+    results: &main [builtin_compare, lift_compare, can_compare, can_compare_60k]
 
   - name: DF-ExpEnse beats vanilla under ResFiT
     method: dfexpense
@@ -49,21 +50,21 @@ claims:
     method: dfexpense
     baseline: maxq
     metrics: [auc, final]
-    results: *compare
+    results: *main
 
   - name: Max-Q below DSRL on manipulation
     method: maxq
     baseline: vanilla
     direction: less
     metrics: [auc, final]
-    results: *compare
+    results: *main
     tasks: [robomimic_lift, robomimic_can]
 
   - name: BC-SR helps DF-ExpEnse
     method: dfexpense
     baseline: dfexpense_nobcsr
     metrics: [auc, final]
-    results: *compare
+    results: &compare [builtin_compare, lift_compare, can_compare]
 
   - name: BC-SR helps Max-Q
     method: maxq_bcsr
